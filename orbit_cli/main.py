@@ -53,7 +53,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                         eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
                         torch_threads=args.torch_threads)
     ddpg = DDPGConfig(distill_lambda=0.0 if args.baseline else args.distill_lambda,
-                      q_filter=args.q_filter, learning_starts=args.learning_starts,
+                      q_filter=args.q_filter, normalise_q=args.normalise_q,
+                      learning_starts=args.learning_starts,
                       buffer_size=args.buffer_size)
     policy = PolicyConfig(trunk=args.trunk, recurrent=args.recurrent)
     trainer = Trainer(train, ddpg, policy)
@@ -192,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--distill-lambda", type=float, default=DDPGConfig.distill_lambda,
                    help="λ of eq. 7")
     t.add_argument("--q-filter", action="store_true", help="distil only where Q prefers a_MPC")
+    t.add_argument("--no-normalise-q", dest="normalise_q", action="store_false",
+                   help="the -Q term of eq. 7 as is, not divided by mean |Q| (TD3+BC)")
     t.add_argument("--recurrent", choices=["none", "gru", "lstm"], default=PolicyConfig.recurrent)
     t.add_argument("--trunk", choices=["small", "nature"], default=PolicyConfig.trunk)
     t.add_argument("--sigma-smooth", type=float, default=TrainConfig.sigma_smooth,

@@ -46,6 +46,13 @@ class DDPGConfig:
     """Distil only where the critic prefers the teacher, Q(o, a_MPC) > Q(o, mu(o))
     (Q-filter of Nair et al. 2018)."""
 
+    normalise_q: bool = True
+    """Divide the -Q term of eq. 7 by the minibatch's mean |Q| (no gradient through it), as
+    TD3+BC does (Fujimoto & Gu 2021), so that lambda sets the balance of the two terms
+    whatever the scale of Q, which grows as the critic learns. The divisor is at least 1,
+    so the near-zero Q of a fresh critic is not amplified. Only with lambda > 0: the
+    baseline is plain DDPG."""
+
     ou_theta: float = 0.15
     """Ornstein-Uhlenbeck mean-reversion rate."""
 
@@ -97,8 +104,9 @@ class DDPGConfig:
             )
         if not (isinstance(self.distill_decay, (int, float)) and 0 < self.distill_decay <= 1):
             raise ValueError(f"distill_decay must be in (0, 1], got {self.distill_decay!r}")
-        if not isinstance(self.q_filter, bool):
-            raise ValueError(f"q_filter must be a bool, got {self.q_filter!r}")
+        for name in ("q_filter", "normalise_q"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         positive("ou_theta", self.ou_theta)
         positive("ou_dt", self.ou_dt)
         if not (isinstance(self.ou_sigma, (int, float)) and self.ou_sigma >= 0):

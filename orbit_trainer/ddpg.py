@@ -122,7 +122,8 @@ class DDPGAgent:
         paper's order: TD target, critic update, actor update, Adam, soft target updates.
         Returned: critic_loss, actor_q_loss (-Q), distill_loss (l of eq. 7, after the
         Q-filter), actor_loss, q_mean, target_q_mean (mean TD target y), lambda (the weight
-        used in this update) and q_filter_share (share of samples distilled; 1 without filter).
+        used in this update), q_filter_share (share of samples distilled; 1 without filter)
+        and q_scale (what -Q is divided by: max(mean |Q(o, mu(o))|, 1) with normalise_q, else 1).
         """
         cfg, b = self.cfg, _window(batch, self.recurrent)
         high = self.actor.action_high
@@ -152,6 +153,10 @@ class DDPGAgent:
         q_pi = self.critic.q_value(h_fixed, mu)
         self.critic.mlp.requires_grad_(True)
         actor_q_loss = -_masked_mean(q_pi, b.mask)
+        lam = self.distill_lambda
+        q_scale = 1.0
+        if cfg.normalise_q and lam > 0:  # TD3+BC: -Q / mean|Q|, never amplified
+            q_scale = max(_masked_mean(q_pi.abs(), b.mask).item(), 1.0)
         err = F.mse_loss(mu / high, b.mpc_actions / high, reduction="none").mean(-1)
         if cfg.q_filter:
             with torch.no_grad():
@@ -159,8 +164,7 @@ class DDPGAgent:
         else:
             keep = torch.ones_like(err)
         distill_loss = _masked_mean(err * keep, b.mask)
-        lam = self.distill_lambda
-        actor_loss = actor_q_loss + lam * distill_loss
+        actor_loss = actor_q_loss / q_scale + lam * distill_loss
 
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -188,6 +192,7 @@ class DDPGAgent:
             "target_q_mean": _masked_mean(y, b.mask).item(),
             "lambda": lam,
             "q_filter_share": _masked_mean(keep, b.mask).item(),
+            "q_scale": q_scale,
         }
 
     def state_dict(self) -> dict[str, Any]:

@@ -44,7 +44,7 @@ from orbit_trainer.ddpg import DDPGAgent
 log = logging.getLogger(__name__)
 
 LOSS_KEYS = ("critic_loss", "actor_q_loss", "distill_loss", "actor_loss", "q_mean",
-             "target_q_mean", "lambda", "q_filter_share")
+             "target_q_mean", "lambda", "q_filter_share", "q_scale")
 
 
 class ActorController:

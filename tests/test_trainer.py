@@ -214,10 +214,27 @@ def random_batch(n: int, size: int = 36, seed: int = 0, **fields) -> ReplayBatch
 def test_update_reports_every_term() -> None:
     out = DDPGAgent(TINY, DDPGConfig(q_filter=True)).update(random_batch(8))
     assert set(out) == {"critic_loss", "actor_q_loss", "distill_loss", "actor_loss", "q_mean",
-                        "target_q_mean", "lambda", "q_filter_share"}
+                        "target_q_mean", "lambda", "q_filter_share", "q_scale"}
     assert all(isinstance(v, float) and np.isfinite(v) for v in out.values())
-    expected = out["actor_q_loss"] + out["lambda"] * out["distill_loss"]
+    expected = out["actor_q_loss"] / out["q_scale"] + out["lambda"] * out["distill_loss"]
     assert out["actor_loss"] == pytest.approx(expected)
+    assert out["q_scale"] >= abs(out["actor_q_loss"])  # mean |Q| >= |mean Q|
+
+
+def test_q_normalisation_only_balances_distillation() -> None:
+    """TD3+BC scaling: the actor's step does not depend on the scale of Q when lambda > 0;
+    the baseline (lambda = 0) keeps the plain -Q loss."""
+    b = random_batch(8)
+    assert DDPGAgent(TINY, DDPGConfig(distill_lambda=0.0)).update(b)["q_scale"] == 1.0
+    grads = []
+    for bias in (2.0, 200.0):  # mean |Q| above the floor of 1
+        agent = DDPGAgent(TINY, DDPGConfig(), seed=3)
+        with torch.no_grad():
+            agent.critic.mlp[-1].weight.mul_(bias)
+            agent.critic.mlp[-1].bias.fill_(bias)
+        agent.update(b)
+        grads.append(torch.cat([p.grad.flatten() for p in agent.actor.mlp.parameters()]))
+    assert torch.allclose(grads[0], grads[1], rtol=1e-3, atol=1e-7)
 
 
 def test_td_target_terminated_vs_truncated() -> None:
@@ -270,8 +287,8 @@ def test_bandit_critic_learns_reward_and_actor_moves_to_argmax() -> None:
 def test_distillation_enters_the_actor_gradient() -> None:
     b = random_batch(16, seed=4)
     grads, critics = {}, {}
-    for lam in (0.0, 0.5):
-        agent = DDPGAgent(TINY, DDPGConfig(distill_lambda=lam), seed=0)
+    for lam in (0.0, 0.5):  # -Q as is, so that the two losses differ by lambda * l only
+        agent = DDPGAgent(TINY, DDPGConfig(distill_lambda=lam, normalise_q=False), seed=0)
         out = agent.update(b)
         assert out["lambda"] == lam
         grads[lam] = [p.grad.clone() for p in agent.actor_params]
