@@ -55,7 +55,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     ddpg = DDPGConfig(distill_lambda=0.0 if args.baseline else args.distill_lambda,
                       q_filter=args.q_filter, normalise_q=args.normalise_q,
                       learning_starts=args.learning_starts,
-                      buffer_size=args.buffer_size)
+                      buffer_size=args.buffer_size, batch_size=args.batch_size,
+                      train_every=args.train_every)
     policy = PolicyConfig(trunk=args.trunk, recurrent=args.recurrent)
     trainer = Trainer(train, ddpg, policy)
     if args.from_bag:
@@ -203,6 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override the box-position jitter of training resets (m)")
     t.add_argument("--learning-starts", type=int, default=DDPGConfig.learning_starts)
     t.add_argument("--buffer-size", type=int, default=DDPGConfig.buffer_size)
+    t.add_argument("--batch-size", type=int, default=DDPGConfig.batch_size,
+                   help="minibatch size (sequences with --recurrent)")
+    t.add_argument("--train-every", type=int, default=DDPGConfig.train_every,
+                   help="environment steps per update")
     t.add_argument("--eval-every", type=int, default=TrainConfig.eval_every)
     t.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every)
     t.add_argument("--torch-threads", type=int, default=TrainConfig.torch_threads)

@@ -66,7 +66,12 @@ class DDPGConfig:
     """Environment steps collected before the first update."""
 
     updates_per_step: int = 1
-    """Gradient updates per environment step once learning has started."""
+    """Gradient updates per update round once learning has started."""
+
+    train_every: int = 1
+    """Environment steps per update round (SB3's train_freq). Recurrent nets train
+    batch_size x seq_len steps per update, so they can update less often for the same
+    replay ratio."""
 
     grad_clip: float | None = None
     """Max global gradient norm per network, or None for no clipping."""
@@ -118,6 +123,7 @@ class DDPGConfig:
             )
         integer("learning_starts", self.learning_starts, 0)
         integer("updates_per_step", self.updates_per_step, 1)
+        integer("train_every", self.train_every, 1)
         if self.grad_clip is not None:
             positive("grad_clip", self.grad_clip)
         integer("seq_len", self.seq_len, 1)
@@ -209,6 +215,12 @@ class ExperimentConfig:
     """Evaluation period of every run (episodes)."""
     distill_lambda: float = DDPGConfig.distill_lambda
     """λ of eq. 7 for the distilled and smooth runs."""
+    smooth_batch_size: int = 8
+    """Sequences per minibatch of the smooth + recurrent run (each trains seq_len steps)."""
+    smooth_train_every: int = 4
+    """Environment steps per update of the smooth + recurrent run: 8 sequences x 16 steps
+    every 4 steps replays 32 steps per environment step, half the feed-forward runs' 64, at
+    about a quarter of their update rate on this machine's CPU."""
 
     def specs(self) -> list[RunSpec]:
         """Every run, in the order they are started: seed by seed, distilled and baseline
@@ -220,5 +232,7 @@ class ExperimentConfig:
             out.append(RunSpec("distilled", s, self.distilled_episodes, lam))
             out.append(RunSpec("baseline", s, self.baseline_episodes, (*every, "--baseline")))
         out.append(RunSpec("smooth", self.seeds[0], self.smooth_episodes,
-                           (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2")))
+                           (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
+                            "--batch-size", str(self.smooth_batch_size),
+                            "--train-every", str(self.smooth_train_every))))
         return [s for s in out if s.episodes > 0]

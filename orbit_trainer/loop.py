@@ -128,12 +128,12 @@ def write_checkpoint(out: Path, agent: DDPGAgent, buffer: ReplayBuffer | None,
                 progress["env_steps"])
 
 
-def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig,
+def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_steps: int,
                  ) -> dict[str, float] | None:
-    """The updates after one stored step: ``updates_per_step`` minibatch updates once the
-    buffer holds ``max(learning_starts, batch_size)`` transitions; the last losses (None
-    before)."""
-    if len(buffer) < max(ddpg.learning_starts, ddpg.batch_size):
+    """The updates after the ``env_steps``-th stored step: ``updates_per_step`` minibatch
+    updates every ``train_every`` steps once the buffer holds ``max(learning_starts,
+    batch_size)`` transitions; the last losses (None if no update ran)."""
+    if len(buffer) < max(ddpg.learning_starts, ddpg.batch_size) or env_steps % ddpg.train_every:
         return None
     out: dict[str, float] = {}
     for _ in range(ddpg.updates_per_step):
@@ -248,7 +248,8 @@ class Trainer:
             obs, reward, terminated, truncated, info = self.env.step(action)
             self.buffer.add(action, a_mpc, reward, obs, terminated, truncated)
             u0 = time.perf_counter()
-            step_losses = update_agent(self.agent, self.buffer, self.ddpg)
+            step_losses = update_agent(self.agent, self.buffer, self.ddpg,
+                                       self.env_steps + steps + 1)
             update_s += time.perf_counter() - u0
             if step_losses:
                 for k in LOSS_KEYS:

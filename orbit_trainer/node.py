@@ -228,7 +228,7 @@ class TrainerNode(OrbitNode):
             self.env_steps += 1
             self.episode_return += t.reward
             self.unsaved = True
-            losses = update_agent(self.agent, self.buffer, self.ddpg)
+            losses = update_agent(self.agent, self.buffer, self.ddpg, self.env_steps)
             if losses is not None:
                 self.losses = losses
                 self.get_logger().info(f"{self.progress()}; {self.loss_text()}",

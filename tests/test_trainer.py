@@ -428,3 +428,21 @@ def test_smoke_distillation_learns_teacher_mapping() -> None:
     for _ in range(300):
         last = agent.update(batch)["distill_loss"]
     assert last < first / 20
+
+
+def test_update_rounds_follow_learning_starts_and_train_every() -> None:
+    from orbit_trainer.loop import update_agent
+
+    cfg = DDPGConfig(batch_size=4, learning_starts=6, train_every=3, updates_per_step=2)
+    agent = DDPGAgent(TINY, cfg, seed=0)
+    buf = ReplayBuffer(100, (TINY.image_size, TINY.image_size, 3), seed=0)
+    rng = np.random.default_rng(0)
+    img = lambda: rng.integers(0, 256, buf.obs_shape, dtype=np.uint8)  # noqa: E731
+    buf.start_episode(img())
+    ran = []
+    for step in range(1, 13):
+        buf.add(np.zeros(3), np.zeros(3), 0.0, img(), False, False)
+        if update_agent(agent, buf, cfg, step) is not None:
+            ran.append(step)
+    assert ran == [6, 9, 12]  # from learning_starts on, every third step
+    assert agent.num_updates == 2 * len(ran)

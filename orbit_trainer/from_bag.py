@@ -1,0 +1,122 @@
+"""Replay transitions from recorded runs (``orbit train --from-bag``, ``orbit bench bag``).
+
+Only the five topics a transition is made of are read: the other channels of a recording are
+skipped inside each chunk before anything is parsed (:meth:`BagReader.messages` in file
+order), and the messages are decoded straight from their CDR bytes
+(:data:`orbit_msgs_py.codecs.CDR_READERS`) unless ``decoder="rclpy"`` asks for rclpy's
+deserialisation. Both give the same fields, so the same transitions. The pieces are joined by
+stamp with the trainer node's :class:`~orbit_trainer.assembly.TransitionAssembler`.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from typing import Any, Literal
+
+from orbit_msgs_py import codecs
+from orbit_msgs_py.bag import BagError, BagReader
+from orbit_msgs_py.contract import IMAGE_HEIGHT, IMAGE_WIDTH, STEP_NS, TOPICS, msg_class
+from orbit_msgs_py.validate import MessageError
+from orbit_trainer.assembly import StepInfo, Transition, TransitionAssembler, store
+from orbit_trainer.buffer import ReplayBuffer
+
+Decoder = Literal["cdr", "rclpy"]
+TRANSITION_TOPICS = {TOPICS[role].name: TOPICS[role].type_name
+                     for role in ("image", "step_info", "reward", "teacher_cmd_vel", "cmd_vel")}
+"""Topic -> expected type of every piece of a transition."""
+CMD_TOPIC = TOPICS["cmd_vel"].name
+STEP_TOPICS = (TOPICS["step_info"].name, TOPICS["image"].name)
+"""The topics that mark a step as seen: ``/cmd_vel`` answers the newest of them."""
+
+
+def _pieces(topic: str, msg: Any) -> tuple[int, dict[str, Any]]:
+    """Stamp and assembler pieces of a decoded message (``/cmd_vel`` has no stamp: -1)."""
+    if topic == CMD_TOPIC:
+        return -1, {"action": codecs.decode_twist(msg)}
+    ns = codecs.stamp_ns(msg)
+    if topic == TOPICS["image"].name:
+        return ns, {"obs": codecs.decode_image(msg, IMAGE_HEIGHT, IMAGE_WIDTH).copy()}
+    if topic == TOPICS["step_info"].name:
+        return ns, {"info": StepInfo.from_dict(codecs.decode_step_info(msg))}
+    if topic == TOPICS["reward"].name:
+        return ns, {"reward": codecs.decode_reward(msg)["total"]}
+    return ns, {"mpc_action": codecs.decode_twist_stamped(msg)}
+
+
+def _rclpy_reader(type_name: str) -> Callable[[bytes], Any]:
+    from rclpy.serialization import deserialize_message
+
+    cls = msg_class(type_name)
+
+    def deserialize(data: bytes) -> Any:
+        try:
+            return deserialize_message(data, cls)
+        except RuntimeError as exc:  # rclpy's RMWError on a short or corrupt payload
+            raise MessageError(f"rclpy cannot deserialize it: {exc}") from None
+
+    return deserialize
+
+
+def _readers(reader: BagReader, decoder: Decoder) -> dict[str, Callable[[Any], Any]]:
+    """Topic -> payload reader for the transition topics the bag has; BagError on a topic
+    recorded with another type than the contract's."""
+    readers = {}
+    for topic, type_name in reader.topics.items():
+        expected = TRANSITION_TOPICS.get(topic)
+        if expected is None:
+            continue
+        if type_name != expected:
+            raise BagError(f"{reader.path}: topic {topic} has type {type_name or '(none)'}, "
+                           f"expected {expected}")
+        readers[topic] = (codecs.CDR_READERS[type_name] if decoder == "cdr"
+                          else _rclpy_reader(type_name))
+    return readers
+
+
+def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder = "cdr",
+                    ) -> tuple[list[Transition], dict[str, int]]:
+    """The replay transitions of recorded runs, joined by stamp.
+
+    Image, step info, reward and ``/teacher/cmd_vel`` carry the stamp of their step;
+    ``/cmd_vel`` has none and, as in the sim, is the action of the newest step whose step
+    info or image was received before it (both are published after everything a responder
+    acts on, and the next step's only after the sim took the command). Each bag is assembled
+    on its own (stamps restart per run). A malformed message is dropped and counted. Returns
+    the transitions and the counts of dropped steps and malformed messages by reason; a bag
+    that cannot be read raises :class:`BagError`.
+    """
+    if decoder not in ("cdr", "rclpy"):
+        raise ValueError(f"decoder must be 'cdr' or 'rclpy', not {decoder!r}")
+    transitions: list[Transition] = []
+    dropped: Counter[str] = Counter()
+    for path in paths:
+        assembler = TransitionAssembler(STEP_NS, require_mpc=require_mpc)
+        newest = -1
+        with BagReader(path) as reader:
+            readers = _readers(reader, decoder)
+            for m in reader.messages(topics=list(readers), decode="raw", log_time_order=False):
+                try:
+                    ns, pieces = _pieces(m.topic, readers[m.topic](m.message))
+                except ValueError:  # MessageError, or StepInfo's own check
+                    dropped[f"malformed {m.topic}"] += 1
+                    continue
+                if m.topic == CMD_TOPIC:
+                    ns = newest
+                elif m.topic in STEP_TOPICS:
+                    newest = max(newest, ns)
+                if ns >= 0 and assembler.add(ns, **pieces) is not None:
+                    transitions.extend(assembler.drain())
+        transitions.extend(assembler.drain(final=True))
+        dropped.update(assembler.dropped)
+    return transitions, dict(dropped)
+
+
+def prefill(buffer: ReplayBuffer, paths: list[str], require_mpc: bool = True,
+            ) -> dict[str, Any]:
+    """Store the transitions of recorded runs in a replay buffer; what was stored and dropped."""
+    transitions, dropped = bag_transitions(paths, require_mpc)
+    for t in transitions:
+        store(buffer, t)
+    return {"transitions": len(transitions), "episodes": sum(t.first for t in transitions),
+            "dropped": dropped}
