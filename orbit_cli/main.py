@@ -194,8 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--distill-lambda", type=float, default=DDPGConfig.distill_lambda,
                    help="λ of eq. 7")
     t.add_argument("--q-filter", action="store_true", help="distil only where Q prefers a_MPC")
-    t.add_argument("--no-normalise-q", dest="normalise_q", action="store_false",
-                   help="the -Q term of eq. 7 as is, not divided by mean |Q| (TD3+BC)")
+    t.add_argument("--normalise-q", action="store_true",
+                   help="divide the -Q term of eq. 7 by mean |Q| (TD3+BC)")
     t.add_argument("--recurrent", choices=["none", "gru", "lstm"], default=PolicyConfig.recurrent)
     t.add_argument("--trunk", choices=["small", "nature"], default=PolicyConfig.trunk)
     t.add_argument("--sigma-smooth", type=float, default=TrainConfig.sigma_smooth,

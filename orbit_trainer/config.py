@@ -46,12 +46,13 @@ class DDPGConfig:
     """Distil only where the critic prefers the teacher, Q(o, a_MPC) > Q(o, mu(o))
     (Q-filter of Nair et al. 2018)."""
 
-    normalise_q: bool = True
+    normalise_q: bool = False
     """Divide the -Q term of eq. 7 by the minibatch's mean |Q| (no gradient through it), as
     TD3+BC does (Fujimoto & Gu 2021), so that lambda sets the balance of the two terms
     whatever the scale of Q, which grows as the critic learns. The divisor is at least 1,
     so the near-zero Q of a fresh critic is not amplified. Only with lambda > 0: the
-    baseline is plain DDPG."""
+    baseline is plain DDPG. Off by default: over the first 88 episodes of seed 0 it made
+    no measurable difference (mean |Q| stayed within 1-2; README, Training)."""
 
     ou_theta: float = 0.15
     """Ornstein-Uhlenbeck mean-reversion rate."""

@@ -89,16 +89,21 @@ def run_config(cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig) -> dict
 
 def open_run(cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig) -> dict[str, Any] | None:
     """Create the run directory ``cfg.out``, or check that it holds this run, and write its
-    config.json; the training state saved in it (None for a new run)."""
+    config.json; the training state saved in it (None for a new run).
+
+    The configs are compared as dataclasses, so a run written before a field existed
+    matches when the field's default is what it ran with (new fields default to the old
+    behaviour)."""
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     conf = out / "config.json"
     mine = run_config(cfg, ddpg, policy)
     if conf.exists():
         theirs = json.loads(conf.read_text())
-        if {k: v for k, v in theirs["train"].items() if k != "episodes"} != \
-                {k: v for k, v in mine["train"].items() if k != "episodes"} \
-                or theirs["ddpg"] != mine["ddpg"] or theirs["policy"] != mine["policy"]:
+        same = (dataclasses.replace(TrainConfig(**theirs["train"]), episodes=cfg.episodes) == cfg
+                and DDPGConfig.from_dict(theirs["ddpg"]) == ddpg
+                and PolicyConfig.from_dict(theirs["policy"]) == policy)
+        if not same:
             raise ValueError(f"{out} holds a run with another configuration; "
                              "choose another --out")
     conf.write_text(json.dumps(mine, indent=2) + "\n")

@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
+import array
 import json
+import math
 import os
 import re
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Twist, TwistStamped, Vector3
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
@@ -22,7 +28,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import HistoryPolicy, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs as c
@@ -43,10 +49,12 @@ from orbit_msgs_py.contract import (
     REWARD_TERMS,
     STEP_NS,
     TOPICS,
+    msg_class,
     msg_type_name,
     spec_for_topic,
     step_stamp_ns,
 )
+from orbit_trainer.from_bag import bag_transitions
 
 REPO = Path(__file__).resolve().parents[1]
 RNG = np.random.default_rng(1)
@@ -548,3 +556,168 @@ def test_salvage_refuses_to_clobber(tmp_path, chunked_bag):
     with pytest.raises(BagError, match="exists"):
         salvage(path, out)
     assert salvage(path, out, overwrite=True)["messages"] > 0
+
+
+# --- CDR fast path and bag transitions ---------------------------------------------------------
+
+
+def cdr_samples() -> list[object]:
+    """Messages of every type CDR_READERS handles, with odd sizes, strings and values."""
+    rgb = RNG.integers(0, 256, (84, 84, 3), dtype=np.uint8)
+    odd = Image(height=1, width=2, encoding="bgr8", is_bigendian=1, step=6,
+                data=array.array("B", range(6)))
+    odd.header.frame_id = "kamera-é"
+    multi = c.encode_step_info({"step": 3, "episode": 1, "collision": True, "note": "ünï"}, 7)
+    multi.status.append(DiagnosticStatus(level=DiagnosticStatus.ERROR, name="", message="m",
+                                         hardware_id="h" * 9))
+    out: list[object] = [c.encode_image(rgb, 123_456_789_012), odd, Image(), multi,
+                         c.encode_reward(dict.fromkeys(REWARD_TERMS, -1.25), 5), DiagnosticArray(),
+                         Twist(linear=Vector3(x=1e300, y=-0.0, z=5e-324),
+                               angular=Vector3(z=-math.inf)), Twist()]
+    for n in range(9):  # every frame id length: the twist's alignment after it moves
+        msg = c.encode_twist_stamped(RNG.normal(size=3), 2**31 * 10**9 - 1, yaw_rate=0.5)
+        msg.header.frame_id = "f" * n
+        out.append(msg)
+    return out
+
+
+def test_cdr_readers_match_rclpy_field_by_field(good_bag):
+    samples = [(serialize_message(m), type(m)) for m in cdr_samples()]
+    path, _ = good_bag
+    with BagReader(path) as bag:
+        samples += [(m.message, msg_class(m.type_name)) for m in bag.messages(decode="raw")
+                    if m.type_name in c.CDR_READERS]
+    assert {msg_type_name(t) for _, t in samples} == set(c.CDR_READERS)
+    for data, cls in samples:
+        assert_fields_equal(deserialize_message(data, cls),
+                            c.CDR_READERS[msg_type_name(cls)](data), cls.__name__)
+
+
+def test_cdr_strings_read_like_rclpy():
+    base = serialize_message(DiagnosticArray(status=[DiagnosticStatus(
+        name="s", values=[KeyValue(key="abc", value="xyz"), KeyValue(key="k", value="v")])]))
+    at = base.index(b"abc\0")
+    for patch in (b"a\0c\0", b"abcd", b"\xffb\xe2\0", b"ab\xe2\x82"):  # NUL inside, none, bad
+        data = base[:at] + patch + base[at + 4:]
+        assert_fields_equal(deserialize_message(data, DiagnosticArray),
+                            c.diagnostic_array_from_cdr(data))
+
+
+def test_cdr_big_endian_payloads_read_like_rclpy():
+    values = (1.5, -2.0, 3.25, 0.0, -0.0, 7.0)
+    twist = b"\0\0\0\0" + struct.pack(">6d", *values)
+    stamped = (b"\0\0\0\0" + struct.pack(">iII", 5, 7, 3) + b"ab\0" + b"\0"
+               + struct.pack(">6d", *values))
+    for data, cls in ((twist, Twist), (stamped, TwistStamped)):
+        assert_fields_equal(deserialize_message(data, cls),
+                            c.CDR_READERS[msg_type_name(cls)](data))
+
+
+def test_cdr_readers_reject_truncated_and_corrupt_payloads():
+    small = [(c.encode_image(np.zeros((1, 2, 3), np.uint8), 9), partial(c.decode_image,
+                                                                         height=1, width=2)),
+             (c.encode_step_info({"step": 0, "episode": 0}, 9), c.decode_step_info),
+             (c.encode_twist(np.ones(3)), c.decode_twist),
+             (c.encode_twist_stamped(np.ones(3), 9), c.decode_twist_stamped)]
+    for msg, decode in small:
+        data, read = serialize_message(msg), c.CDR_READERS[msg_type_name(type(msg))]
+        decode(read(data))
+        for cut in range(len(data)):
+            with pytest.raises(c.MessageError, match=r"CDR|XCDR1"):
+                read(data[:cut])
+            with pytest.raises((RuntimeError, c.MessageError)):  # rclpy: one or the other
+                decode(deserialize_message(data[:cut], type(msg)))
+    info = serialize_message(c.encode_step_info({"step": 0, "episode": 0}, 9))
+    huge = struct.pack("<I", 2**31)
+    frame_length, status_count = 12, 20  # offsets after the stamp and the empty frame id
+    for data, reason in [
+        (b"\x00\x06\x00\x00" + info[4:], "not an XCDR1 payload"),
+        (info[:frame_length] + huge + info[frame_length + 4:], "ends inside"),
+        (info[:status_count] + huge + info[status_count + 4:], "claims 2147483648 items"),
+    ]:
+        with pytest.raises(c.MessageError, match=reason):
+            c.diagnostic_array_from_cdr(data)
+
+
+def test_file_order_reading_skips_other_channels_like_the_mcap_reader(chunked_bag):
+    path, order, _, _ = chunked_bag
+    wanted = [TOPICS["image"].name, TOPICS["cmd_vel"].name]
+    with BagReader(path) as bag:
+        got = [(m.topic, m.log_time_ns, m.message)
+               for m in bag.messages(decode="raw", log_time_order=False)]
+        some = [(m.topic, m.log_time_ns, m.message)
+                for m in bag.messages(topics=wanted, decode="raw", log_time_order=False)]
+    assert got == order
+    assert some == [o for o in order if o[0] in wanted] and some
+
+
+def assert_transitions_equal(expected: list, actual: list) -> None:
+    assert len(expected) == len(actual)
+    for a, b in zip(expected, actual, strict=True):
+        for name in a.__dataclass_fields__:
+            x, y = getattr(a, name), getattr(b, name)
+            if isinstance(x, np.ndarray):
+                assert x.dtype == y.dtype and np.array_equal(x, y), name
+            else:
+                assert type(x) is type(y) and x == y, name
+
+
+def test_bag_transitions_equal_the_bag_fields_with_either_decoder(good_bag):
+    path, written = good_bag
+    fast, dropped = bag_transitions([str(path)])
+    slow, slow_dropped = bag_transitions([str(path)], decoder="rclpy")
+    assert_transitions_equal(slow, fast)
+    assert dropped == slow_dropped == {"episode cut": 2, "no next info": 1}
+    by_stamp = {(topic, log_ns - 1000): msg for topic, msg, log_ns in written}  # see write_bag
+    assert len(fast) == 11 + 11 + 5 and sum(t.first for t in fast) == 3
+    for t in fast:
+        nxt = t.ns + STEP_NS
+        np.testing.assert_array_equal(t.obs, c.decode_image(by_stamp["/camera/image_raw", t.ns]))
+        np.testing.assert_array_equal(t.next_obs,
+                                      c.decode_image(by_stamp["/camera/image_raw", nxt]))
+        np.testing.assert_array_equal(t.action, c.decode_twist(by_stamp["/cmd_vel", t.ns]))
+        np.testing.assert_array_equal(
+            t.mpc_action, c.decode_twist_stamped(by_stamp["/teacher/cmd_vel", t.ns]))
+        assert t.reward == c.decode_reward(by_stamp["/orbit/reward", nxt])["total"]
+    with pytest.raises(ValueError, match="decoder"):
+        bag_transitions([str(path)], decoder="mcap")
+
+
+def test_bag_transitions_count_malformed_messages_and_reject_bad_bags(tmp_path):
+    path = tmp_path / "damaged.mcap"
+    image, info = TOPICS["image"], TOPICS["step_info"]
+    with BagWriter(path) as bag:
+        for k in range(6):
+            ns = step_stamp_ns(k)
+            for topic, msg in step_messages(k, 0, 100):
+                if topic == image.name and k == 2:
+                    data = serialize_message(msg)
+                    bag.write(topic, image.type_name, data[:len(data) // 2], ns, ns)
+                elif topic == info.name and k == 4:
+                    bag.write(topic, info.type_name, b"\x00\x01\x00\x00junk", ns, ns)
+                else:
+                    bag.write_msg(topic, msg, ns, ns)
+    results = [bag_transitions([str(path)], decoder=d) for d in ("cdr", "rclpy")]
+    assert_transitions_equal(results[1][0], results[0][0])
+    transitions, dropped = results[0]
+    assert dropped == results[1][1] == {
+        "malformed /camera/image_raw": 1, "malformed /orbit/step_info": 1,
+        "no next image": 1, "no image": 1, "no next info": 2, "no info": 1}  # steps 1..5
+    assert [t.step for t in transitions] == [0]
+
+    no_teacher = tmp_path / "no_teacher.mcap"
+    wrong_type = tmp_path / "wrong_type.mcap"
+    with BagWriter(no_teacher) as bag, BagWriter(wrong_type) as wrong:
+        for k in range(4):
+            for topic, msg in step_messages(k, 0, 100):
+                if topic != TOPICS["teacher_cmd_vel"].name:
+                    bag.write_msg(topic, msg, step_stamp_ns(k))
+            wrong.write_msg(image.name, c.encode_twist(np.zeros(3)), step_stamp_ns(k))
+    assert bag_transitions([str(no_teacher)]) == ([], {"no teacher action": 4})
+    assert len(bag_transitions([str(no_teacher)], require_mpc=False)[0]) == 3
+    with pytest.raises(BagError, match="has type geometry_msgs/msg/Twist, expected sensor_msgs"):
+        bag_transitions([str(wrong_type)])
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-100])
+    with pytest.raises(BagError, match="truncated"):
+        bag_transitions([str(cut)])

@@ -20,7 +20,6 @@ from mcap.stream_reader import StreamReader
 from sensor_msgs.msg import Image
 
 from orbit_cli.bag import main as bag_main
-from orbit_cli.bag import prefill
 from orbit_cli.launch import (
     RECORD_SETTLE_S,
     LaunchError,
@@ -32,6 +31,7 @@ from orbit_msgs_py import codecs
 from orbit_msgs_py.bag import BagReader, BagWriter
 from orbit_msgs_py.contract import STEP_NS, TOPICS, step_stamp_ns
 from orbit_trainer.buffer import ReplayBuffer
+from orbit_trainer.from_bag import prefill
 
 STEPS = 30
 START_TIMEOUT = 60.0

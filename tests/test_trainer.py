@@ -212,7 +212,7 @@ def random_batch(n: int, size: int = 36, seed: int = 0, **fields) -> ReplayBatch
 
 
 def test_update_reports_every_term() -> None:
-    out = DDPGAgent(TINY, DDPGConfig(q_filter=True)).update(random_batch(8))
+    out = DDPGAgent(TINY, DDPGConfig(q_filter=True, normalise_q=True)).update(random_batch(8))
     assert set(out) == {"critic_loss", "actor_q_loss", "distill_loss", "actor_loss", "q_mean",
                         "target_q_mean", "lambda", "q_filter_share", "q_scale"}
     assert all(isinstance(v, float) and np.isfinite(v) for v in out.values())
@@ -225,10 +225,11 @@ def test_q_normalisation_only_balances_distillation() -> None:
     """TD3+BC scaling: the actor's step does not depend on the scale of Q when lambda > 0;
     the baseline (lambda = 0) keeps the plain -Q loss."""
     b = random_batch(8)
-    assert DDPGAgent(TINY, DDPGConfig(distill_lambda=0.0)).update(b)["q_scale"] == 1.0
+    baseline = DDPGConfig(distill_lambda=0.0, normalise_q=True)
+    assert DDPGAgent(TINY, baseline).update(b)["q_scale"] == 1.0
     grads = []
     for bias in (2.0, 200.0):  # mean |Q| above the floor of 1
-        agent = DDPGAgent(TINY, DDPGConfig(), seed=3)
+        agent = DDPGAgent(TINY, DDPGConfig(normalise_q=True), seed=3)
         with torch.no_grad():
             agent.critic.mlp[-1].weight.mul_(bias)
             agent.critic.mlp[-1].bias.fill_(bias)
@@ -288,7 +289,7 @@ def test_distillation_enters_the_actor_gradient() -> None:
     b = random_batch(16, seed=4)
     grads, critics = {}, {}
     for lam in (0.0, 0.5):  # -Q as is, so that the two losses differ by lambda * l only
-        agent = DDPGAgent(TINY, DDPGConfig(distill_lambda=lam, normalise_q=False), seed=0)
+        agent = DDPGAgent(TINY, DDPGConfig(distill_lambda=lam), seed=0)
         out = agent.update(b)
         assert out["lambda"] == lam
         grads[lam] = [p.grad.clone() for p in agent.actor_params]
