@@ -203,9 +203,10 @@ class ExperimentConfig:
     """Episode budget of MPC-distilled DDPG (the paper learns in about 200)."""
     baseline_episodes: int = 500
     """Episode budget of baseline DDPG (λ = 0)."""
-    smooth_episodes: int = 200
+    smooth_episodes: int = 100
     """Episode budget of the smooth + recurrent run (σ_smooth = 0.2, GRU), seed 0 only;
-    0 skips it."""
+    0 skips it. 100, not the paper's 200: its updates cost ~4x a feed-forward one, and the
+    committed experiment had to fit one session of the 2-vCPU development machine."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"
