@@ -106,75 +106,10 @@ def cmd_salvage(args: argparse.Namespace) -> int:
     return 0
 
 
-def bag_transitions(paths: list[str], require_mpc: bool = True,
-                    ) -> tuple[list[Any], dict[str, int]]:
-    """The replay transitions of recorded runs (orbit_trainer.assembly joins them by stamp).
-
-    Image, step info, reward and ``/teacher/cmd_vel`` carry the stamp of their step;
-    ``/cmd_vel`` has none and, as in the sim, is the action of the newest step whose step
-    info or image was received before it (both are published after everything a responder
-    acts on, and the next step's only after the sim took the command). Each bag is assembled
-    on its own (stamps restart per run). Returns the transitions and the counts of dropped
-    steps and malformed messages by reason.
-    """
-    from collections import Counter
-
-    from orbit_msgs_py import codecs
-    from orbit_msgs_py.bag import BagReader
-    from orbit_msgs_py.contract import IMAGE_HEIGHT, IMAGE_WIDTH, STEP_NS, TOPICS
-    from orbit_trainer.assembly import StepInfo, TransitionAssembler
-
-    decoders = {
-        TOPICS["image"].name: lambda m: {
-            "obs": codecs.decode_image(m, IMAGE_HEIGHT, IMAGE_WIDTH).copy()},
-        TOPICS["step_info"].name: lambda m: {
-            "info": StepInfo.from_dict(codecs.decode_step_info(m))},
-        TOPICS["reward"].name: lambda m: {"reward": codecs.decode_reward(m)["total"]},
-        TOPICS["teacher_cmd_vel"].name: lambda m: {
-            "mpc_action": codecs.decode_twist_stamped(m)},
-    }
-    cmd_topic = TOPICS["cmd_vel"].name
-    steps_topics = (TOPICS["step_info"].name, TOPICS["image"].name)
-    transitions: list[Any] = []
-    dropped: Counter[str] = Counter()
-    for path in paths:
-        assembler = TransitionAssembler(STEP_NS, require_mpc=require_mpc)
-        newest = -1
-        with BagReader(path) as reader:
-            for m in reader.messages(topics=[*decoders, cmd_topic], decode="rclpy",
-                                     log_time_order=False):
-                try:
-                    if m.topic == cmd_topic:
-                        ns, pieces = newest, {"action": codecs.decode_twist(m.message)}
-                    else:
-                        ns, pieces = codecs.stamp_ns(m.message), decoders[m.topic](m.message)
-                    if m.topic in steps_topics:
-                        newest = max(newest, ns)
-                except ValueError:
-                    dropped[f"malformed {m.topic}"] += 1
-                    continue
-                if ns >= 0:
-                    assembler.add(ns, **pieces)
-                    transitions.extend(assembler.drain())
-        transitions.extend(assembler.drain(final=True))
-        dropped.update(assembler.dropped)
-    return transitions, dict(dropped)
-
-
-def prefill(buffer: Any, paths: list[str], require_mpc: bool = True) -> dict[str, Any]:
-    """Store the transitions of recorded runs in a replay buffer; what was stored and dropped."""
-    from orbit_trainer.assembly import store
-
-    transitions, dropped = bag_transitions(paths, require_mpc)
-    for t in transitions:
-        store(buffer, t)
-    return {"transitions": len(transitions), "episodes": sum(t.first for t in transitions),
-            "dropped": dropped}
-
-
 def prefill_trainer(trainer: Any, paths: list[str], require_mpc: bool = True) -> int:
     """``orbit train --from-bag``: pre-fill a fresh run's buffer; 0, or an exit code."""
     from orbit_msgs_py.bag import BagError
+    from orbit_trainer.from_bag import prefill
 
     if (Path(trainer.out) / "buffer.npz").exists():
         print(f"orbit train: error: --from-bag needs a fresh run, {trainer.out} has a buffer",

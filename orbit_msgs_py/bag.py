@@ -32,7 +32,9 @@ from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import (
     Attachment,
@@ -45,7 +47,7 @@ from mcap.records import (
     Metadata,
     Schema,
 )
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 from mcap.writer import LIBRARY_IDENTIFIER as MCAP_LIBRARY
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
@@ -654,6 +656,39 @@ class _Scan:
 # --- reader -----------------------------------------------------------------------------------
 
 
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+
+
+def chunk_messages(chunk: Chunk, channel_ids: set[int] | None = None) -> Iterator[Message]:
+    """The Message records of a chunk on ``channel_ids`` (None: every channel), in order.
+
+    The chunk is decompressed by the mcap library; its records are then walked by their
+    lengths, and only wanted messages are built (the library's ``breakup_chunk`` parses all).
+    """
+    stream, size = get_chunk_data_stream(chunk)
+    data = stream.read(size)
+    offset = 0
+    while offset < size:
+        start = offset
+        if start + _RECORD_HEAD.size > size:
+            raise McapError(f"chunk record header at byte {start} overruns the chunk ({size})")
+        opcode, length = _RECORD_HEAD.unpack_from(data, start)
+        body = start + _RECORD_HEAD.size
+        offset = body + length
+        if offset > size:
+            raise McapError(f"chunk record at byte {start} overruns the chunk ({size})")
+        if opcode != Opcode.MESSAGE:
+            continue
+        if length < _MESSAGE_HEAD.size:
+            raise McapError(f"message record at byte {start} is too short ({length} bytes)")
+        channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
+        if channel_ids is None or channel_id in channel_ids:
+            yield Message(channel_id=channel_id, log_time=log_time,
+                          data=data[body + _MESSAGE_HEAD.size:offset],
+                          publish_time=publish_time, sequence=sequence)
+
+
 class BagMessage(NamedTuple):
     """One message read back from a bag."""
 
@@ -757,7 +792,11 @@ class BagReader:
     ) -> Iterator[tuple[Schema | None, Channel, Message]]:
         if self._reader is not None:
             try:
-                yield from self._reader.iter_messages(topics=topics, log_time_order=log_time_order)
+                if log_time_order or not self.summary.chunk_indexes:
+                    yield from self._reader.iter_messages(topics=topics,
+                                                          log_time_order=log_time_order)
+                else:
+                    yield from self._chunked_in_file_order(topics)
             except Exception as exc:
                 raise BagError(f"{self.path}: cannot read messages: {exc!r}") from exc
             return
@@ -769,6 +808,26 @@ class BagReader:
             if topics is None or channel.topic in topics:
                 yield scan.schemas.get(channel.schema_id), channel, record
 
+    def _chunked_in_file_order(
+        self, topics: list[str] | None
+    ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """The messages of an indexed file in chunk-index order, as the mcap reader yields
+        them with ``log_time_order=False``, but parsing only the records of ``topics``.
+
+        Only chunks that index a wanted channel (or index none) are read; inside a chunk a
+        message on another channel is skipped by its record length, unparsed.
+        """
+        channels = self.channels
+        wanted = {cid for cid, c in channels.items() if topics is None or c.topic in topics}
+        for index in self.summary.chunk_indexes:
+            if index.message_index_offsets and wanted.isdisjoint(index.message_index_offsets):
+                continue
+            self._file.seek(index.chunk_start_offset + 1 + 8)
+            chunk = Chunk.read(ReadDataStream(self._file))
+            for message in chunk_messages(chunk, wanted):
+                channel = channels[message.channel_id]
+                yield self.schemas.get(channel.schema_id), channel, message
+
     def messages(
         self,
         topics: str | Iterable[str] | None = None,
@@ -779,7 +838,9 @@ class BagReader:
 
         ``decode``: ``"mcap"`` decodes with ``mcap_ros2``'s DecoderFactory from the schema
         text in the file (no installed types needed), ``"rclpy"`` deserializes into the
-        installed rclpy class, ``"raw"`` yields the CDR bytes.
+        installed rclpy class, ``"raw"`` yields the CDR bytes. In file order
+        (``log_time_order=False``) an indexed file is read chunk by chunk with
+        :func:`chunk_messages`, so other topics cost nothing but their decompression.
         """
         if decode not in ("mcap", "rclpy", "raw"):
             raise ValueError(f"decode must be 'mcap', 'rclpy' or 'raw', not {decode!r}")

@@ -13,15 +13,24 @@ read-only; it stays valid as long as the message is alive (the view keeps a refe
 the message's array cannot be resized while the view exists. Call ``.copy()`` to keep or
 modify the data. Encoders build the ``array.array`` directly from the numpy bytes, which is
 rclpy's fast path (assigning ``bytes`` would check every element in Python).
+
+Serialized messages: :data:`CDR_READERS` reads the types that replay transitions are made of
+(Image, DiagnosticArray, Twist, TwistStamped) straight from their CDR bytes (XCDR1, the
+encoding ROS 2 publishes and rosbag2 stores) into plain attribute objects with the fields of
+the rclpy message, which every ``decode_*`` function accepts; it is several times faster than
+``rclpy.serialization.deserialize_message``. A short or malformed payload raises
+:class:`~orbit_msgs_py.validate.MessageError`. An image's ``data`` is a zero-copy
+``memoryview`` of the payload.
 """
 
 from __future__ import annotations
 
 import array
 import math
-import re
-from collections.abc import Mapping
+import struct
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -71,7 +80,6 @@ NS_PER_S = 1_000_000_000
 _INT32_MAX = 2**31 - 1
 _BOX_COLOR = (0.55, 0.55, 0.55, 1.0)
 _SPHERE_COLOR = (0.2, 0.6, 1.0, 0.25)
-_INT_RE = re.compile(r"[+-]?\d+")
 
 # --- time -------------------------------------------------------------------------------------
 
@@ -516,7 +524,7 @@ def _format_value(value: Any) -> str:
 def _parse_value(text: str) -> bool | int | float | str:
     if text in ("true", "false"):
         return text == "true"
-    if _INT_RE.fullmatch(text):
+    if (text[1:] if text[:1] in ("+", "-") else text).isdecimal():  # [+-]?\d+ in full
         return int(text)
     try:
         return float(text)
@@ -604,3 +612,154 @@ def decode_float_array(msg: Any) -> np.ndarray:
     """A read-only float32 view of ``msg.data`` (zero copy) after validation."""
     validate_float_array(msg)
     return _view(msg.data, np.float32)
+
+
+# --- CDR (serialized messages) ----------------------------------------------------------------
+
+_CDR_ENCAPSULATION_SIZE = 4
+_CDR_STRUCTS = {
+    encapsulation: (struct.Struct(order + "I"), struct.Struct(order + "iI"),
+                    struct.Struct(order + "3d"))
+    for encapsulation, order in ((b"\x00\x01", "<"), (b"\x00\x00", ">"))
+}
+"""uint32, Time and Vector3 layouts by XCDR1 encapsulation identifier (CDR_LE, CDR_BE)."""
+
+
+class CdrReader:
+    """Reads the fields of a serialized message in order, each aligned to its size (XCDR1).
+
+    Every read is bounds-checked; a payload that ends early or holds an impossible value
+    raises :class:`MessageError` naming the field and byte offsets.
+    """
+
+    __slots__ = ("_data", "_end", "_f64x3", "_pos", "_time", "_u32")
+
+    def __init__(self, data: bytes | memoryview) -> None:
+        data = data if isinstance(data, bytes) else bytes(data)
+        structs = _CDR_STRUCTS.get(data[:2])
+        if structs is None or len(data) < _CDR_ENCAPSULATION_SIZE:
+            raise MessageError(f"not an XCDR1 payload (starts {data[:4].hex() or 'empty'})")
+        self._u32, self._time, self._f64x3 = structs
+        self._data = data
+        self._end = len(data)
+        self._pos = _CDR_ENCAPSULATION_SIZE
+
+    def _take(self, size: int, align: int, what: str) -> int:
+        """Offset of the next ``size`` bytes after aligning to ``align``; advances past them."""
+        start = self._pos + (-(self._pos - _CDR_ENCAPSULATION_SIZE) % align)
+        end = start + size
+        if end > self._end:
+            raise MessageError(f"CDR payload of {self._end} bytes ends inside {what} "
+                               f"(bytes {start}..{end})")
+        self._pos = end
+        return start
+
+    def uint8(self, what: str = "uint8") -> int:
+        """A uint8 / byte / bool field."""
+        return self._data[self._take(1, 1, what)]
+
+    def uint32(self, what: str = "uint32") -> int:
+        """A uint32 field (also a sequence or string length)."""
+        return self._u32.unpack_from(self._data, self._take(4, 4, what))[0]
+
+    def time(self) -> SimpleNamespace:
+        """A builtin_interfaces/Time."""
+        sec, nanosec = self._time.unpack_from(self._data, self._take(8, 4, "a stamp"))
+        return SimpleNamespace(sec=sec, nanosec=nanosec)
+
+    def vector3(self) -> SimpleNamespace:
+        """A geometry_msgs/Vector3."""
+        x, y, z = self._f64x3.unpack_from(self._data, self._take(24, 8, "a Vector3"))
+        return SimpleNamespace(x=x, y=y, z=z)
+
+    def string(self, what: str = "a string") -> str:
+        """A string field; see :meth:`strings`."""
+        return self.strings(1, what)[0]
+
+    def strings(self, count: int, what: str = "a string") -> list[str]:
+        """``count`` consecutive string fields, read as rclpy does: the bytes up to the first
+        NUL (Fast CDR counts the terminating NUL in the length), decoded as UTF-8 with
+        invalid bytes replaced."""
+        data, pos, end = self._data, self._pos, self._end
+        length = self._u32.unpack_from
+        out = []
+        for _ in range(count):
+            pos += -(pos - _CDR_ENCAPSULATION_SIZE) % 4
+            if pos + 4 > end:
+                raise MessageError(f"CDR payload of {end} bytes ends inside the length of {what}"
+                                   f" (byte {pos})")
+            stop = pos + 4 + length(data, pos)[0]
+            if stop > end:
+                raise MessageError(f"CDR payload of {end} bytes ends inside {what} "
+                                   f"(bytes {pos + 4}..{stop})")
+            out.append(data[pos + 4:stop].partition(b"\0")[0].decode("utf-8", "replace"))
+            pos = stop
+        self._pos = pos
+        return out
+
+    def uint8_sequence(self, what: str = "a uint8[]") -> memoryview:
+        """A ``uint8[]`` as a zero-copy view of the payload."""
+        n = self.uint32(what)
+        start = self._take(n, 1, what)
+        return memoryview(self._data)[start:start + n]
+
+    def sequence_length(self, what: str, min_item_size: int) -> int:
+        """The length of a sequence whose items take at least ``min_item_size`` bytes each."""
+        n = self.uint32(what)
+        if n * min_item_size > self._end - self._pos:
+            raise MessageError(f"CDR payload: {what} claims {n} items, only "
+                               f"{self._end - self._pos} bytes are left")
+        return n
+
+
+def _cdr_header(r: CdrReader) -> SimpleNamespace:
+    return SimpleNamespace(stamp=r.time(), frame_id=r.string("header.frame_id"))
+
+
+def _cdr_twist(r: CdrReader) -> SimpleNamespace:
+    return SimpleNamespace(linear=r.vector3(), angular=r.vector3())
+
+
+def image_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
+    """The fields of a serialized sensor_msgs/Image (``data`` zero copy)."""
+    r = CdrReader(data)
+    return SimpleNamespace(header=_cdr_header(r), height=r.uint32("height"),
+                           width=r.uint32("width"), encoding=r.string("encoding"),
+                           is_bigendian=r.uint8("is_bigendian"), step=r.uint32("step"),
+                           data=r.uint8_sequence("data"))
+
+
+def twist_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
+    """The fields of a serialized geometry_msgs/Twist."""
+    return _cdr_twist(CdrReader(data))
+
+
+def twist_stamped_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
+    """The fields of a serialized geometry_msgs/TwistStamped."""
+    r = CdrReader(data)
+    return SimpleNamespace(header=_cdr_header(r), twist=_cdr_twist(r))
+
+
+def diagnostic_array_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
+    """The fields of a serialized diagnostic_msgs/DiagnosticArray (``level`` as 1 byte)."""
+    r = CdrReader(data)
+    header = _cdr_header(r)
+    status = []
+    for _ in range(r.sequence_length("status", 17)):
+        level = bytes((r.uint8("level"),))
+        name, message, hardware_id = r.strings(3, "a status name, message or hardware_id")
+        pairs = r.strings(2 * r.sequence_length("values", 8), "a key or value")
+        values = [SimpleNamespace(key=k, value=v) for k, v in zip(pairs[::2], pairs[1::2],
+                                                                   strict=True)]
+        status.append(SimpleNamespace(level=level, name=name, message=message,
+                                      hardware_id=hardware_id, values=values))
+    return SimpleNamespace(header=header, status=status)
+
+
+CDR_READERS: dict[str, Callable[[bytes | memoryview], SimpleNamespace]] = {
+    "sensor_msgs/msg/Image": image_from_cdr,
+    "diagnostic_msgs/msg/DiagnosticArray": diagnostic_array_from_cdr,
+    "geometry_msgs/msg/Twist": twist_from_cdr,
+    "geometry_msgs/msg/TwistStamped": twist_stamped_from_cdr,
+}
+"""Type name -> reader of its serialized form, for the types replay transitions need."""

@@ -25,8 +25,9 @@ Modes (parameter ``mode``):
 After the terminal (terminated/truncated) step has been published, the next command (or
 tick) starts the next episode instead of stepping; so does a call of ``~/reset``
 (std_srvs/Trigger). The node exits 0 after ``max_steps`` env steps or ``episodes`` episodes
-(0 = no limit) and then writes ``summary_path``: the EpisodeMetrics summary of every episode
-with its trajectory, and the graph timing.
+(0 = no limit); on the way out it waits (at most ``ACK_TIMEOUT_S``) until reliable
+subscribers acknowledged the last step, then writes ``summary_path``: the EpisodeMetrics
+summary of every episode with its trajectory, and the graph timing.
 """
 
 from __future__ import annotations
@@ -41,10 +42,19 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Twist
+from rclpy.duration import Duration
+from rclpy.qos import ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from orbit_msgs_py import codecs
-from orbit_msgs_py.runtime import NodeStartError, OrbitNode, run, stats_message
+from orbit_msgs_py.contract import TOPICS
+from orbit_msgs_py.runtime import (
+    ACK_TIMEOUT_S,
+    NodeStartError,
+    OrbitNode,
+    run,
+    stats_message,
+)
 from orbit_msgs_py.validate import MessageError
 from orbit_sim.env import OrbitEnv
 from orbit_sim.metrics import EpisodeMetrics
@@ -338,8 +348,24 @@ class SimNode(OrbitNode):
 
     # --- shutdown -----------------------------------------------------------------------------
 
+    def wait_for_acks(self, timeout_s: float = ACK_TIMEOUT_S) -> bool:
+        """Wait, at most ``timeout_s`` in all, until the reliable subscribers (a recorder, the
+        trainer) acknowledged every message, so they get the final step; best-effort topics
+        (image, scan, clock) cannot be waited for. True if everything was acknowledged."""
+        deadline = time.monotonic() + timeout_s
+        acked = True
+        for role, pub in self.pubs.items():
+            if TOPICS[role].qos.reliability == ReliabilityPolicy.RELIABLE:
+                remaining = Duration(seconds=max(0.0, deadline - time.monotonic()))
+                acked = pub.wait_for_all_acked(remaining) and acked
+        return acked
+
     def on_shutdown(self) -> None:
-        """Write the summary of the run (a cut-short episode is included, marked so)."""
+        """Let reliable subscribers take the last step, then write the summary of the run (a
+        cut-short episode is included, marked so)."""
+        if not self.wait_for_acks():
+            self.get_logger().warning("not every reliable subscriber acknowledged the last "
+                                      f"step within {ACK_TIMEOUT_S} s")
         if self.metrics is not None and not self.episode_over and self.metrics.rewards:
             self.finish_episode(complete=False)
         if self.summary_path:

@@ -139,16 +139,10 @@ class TransitionAssembler:
         if parts is None:
             parts = self._steps[ns] = StepParts(ns)
             self._newest = max(self._newest, ns)
-        if obs is not None and parts.obs is None:
-            parts.obs = obs
-        if info is not None and parts.info is None:
-            parts.info = info
-        if reward is not None and parts.reward is None:
-            parts.reward = reward
-        if mpc_action is not None and parts.mpc_action is None:
-            parts.mpc_action = mpc_action
-        if action is not None and parts.action is None:
-            parts.action = action
+        for name, value in (("obs", obs), ("info", info), ("reward", reward),
+                            ("mpc_action", mpc_action), ("action", action)):
+            if value is not None and getattr(parts, name) is None:
+                setattr(parts, name, value)
         return parts
 
     def drain(self, final: bool = False) -> list[Transition]:

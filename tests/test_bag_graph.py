@@ -88,8 +88,8 @@ def test_record_teacher_run_matches_the_sim_and_round_trips(tmp_path: Path, proc
     msgs = by_topic(bag)
 
     infos = [codecs.decode_step_info(m.message) for m in msgs["/orbit/step_info"]]
-    n = len(infos)  # the sim exits right after its last step: that one may not arrive
-    assert n in (STEPS, STEPS + 1), n
+    n = len(infos)  # the sim waits for the recorder to acknowledge its last step
+    assert n == STEPS + 1, n
     stamps = list(range(n))
     assert [i["step"] for i in infos] == stamps and {i["episode"] for i in infos} == {0}
     odom = msgs["/odom"]
@@ -98,8 +98,7 @@ def test_record_teacher_run_matches_the_sim_and_round_trips(tmp_path: Path, proc
     np.testing.assert_allclose(positions, episode["positions"][:n], rtol=0, atol=0)
     rewards = [codecs.decode_reward(m.message)["total"] for m in msgs["/orbit/reward"]]
     assert len(rewards) == n - 1 and episode["steps"] == STEPS
-    if n == STEPS + 1:
-        assert np.mean(rewards) == pytest.approx(episode["mean_reward"], rel=1e-9)
+    assert np.mean(rewards) == pytest.approx(episode["mean_reward"], rel=1e-9)
     assert [m.publish_time_ns for m in msgs["/teacher/cmd_vel"]] == \
         [step_stamp_ns(k) for k in stamps]
     assert len(msgs["/cmd_vel"]) >= n - 1 and len(msgs["/ground_truth/obstacles"]) == 1
@@ -120,8 +119,11 @@ def test_record_teacher_run_matches_the_sim_and_round_trips(tmp_path: Path, proc
 
     buffer = ReplayBuffer(100)
     report = prefill(buffer, [str(bag)])
-    assert report["transitions"] == len(buffer) == n - 1 and report["episodes"] == 1
-    assert report["dropped"] == {"no next info": 1}  # the cut-short last step
+    last_image = step_stamp_ns(n - 1) in images  # best effort: the sim cannot wait for it
+    stored = n - 1 if last_image else n - 2
+    assert report["transitions"] == len(buffer) == stored and report["episodes"] == 1, report
+    assert report["dropped"] == {"no next info": 1,  # the cut-short last step
+                                 **({} if last_image else {"no next image": 1})}
     ns = [step_stamp_ns(k) for k in stamps]
     cmd_of = {}  # the first command after each step's image, as the sim takes it
     with BagReader(bag) as reader:
@@ -134,12 +136,12 @@ def test_record_teacher_run_matches_the_sim_and_round_trips(tmp_path: Path, proc
                 newest = max(newest, m.publish_time_ns)
     teacher = {m.publish_time_ns: codecs.decode_twist_stamped(m.message)
                for m in msgs["/teacher/cmd_vel"]}
-    for k in range(n - 1):
+    for k in range(stored):
         if ns[k] in images:
             np.testing.assert_array_equal(buffer.obs[k], codecs.decode_image(images[ns[k]]))
         np.testing.assert_allclose(buffer.actions[k], cmd_of[ns[k]], rtol=1e-6)
         np.testing.assert_allclose(buffer.mpc_actions[k], teacher[ns[k]], rtol=1e-6)
-    np.testing.assert_allclose(buffer.rewards[:n - 1], rewards, rtol=1e-6)
+    np.testing.assert_allclose(buffer.rewards[:stored], rewards[:stored], rtol=1e-6)
     assert not (buffer.terminated[:n].any() or buffer.truncated[:n].any())  # cut short
     cli = procs.start("-m", "orbit_cli.main", "train", "--from-bag", str(bag), "--episodes", "0",
                       "--out", str(tmp_path / "run"), "--no-progress")
@@ -169,7 +171,7 @@ def test_record_teacher_run_matches_the_sim_and_round_trips(tmp_path: Path, proc
             assert got == [m.message for m in items], topic
     assert len(second[TOPICS["clock"].name]) > 0
     code, out = procs.wait(cli, RUN_TIMEOUT)
-    assert code == 0 and f'"transitions": {n - 1}' in out, out
+    assert code == 0 and f'"transitions": {stored}' in out, out
 
 
 def test_kill_9_recorder_then_salvage_recovers_every_flushed_step(tmp_path: Path, procs,
