@@ -203,10 +203,9 @@ class ExperimentConfig:
     """Episode budget of MPC-distilled DDPG (the paper learns in about 200)."""
     baseline_episodes: int = 500
     """Episode budget of baseline DDPG (λ = 0)."""
-    smooth_episodes: int = 100
+    smooth_episodes: int = 200
     """Episode budget of the smooth + recurrent run (σ_smooth = 0.2, GRU), seed 0 only;
-    0 skips it. 100, not the paper's 200: its updates cost ~4x a feed-forward one, and the
-    committed experiment had to fit one session of the 2-vCPU development machine."""
+    0 skips it."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"
@@ -219,10 +218,10 @@ class ExperimentConfig:
     """λ of eq. 7 for the distilled and smooth runs."""
     smooth_batch_size: int = 8
     """Sequences per minibatch of the smooth + recurrent run (each trains seq_len steps)."""
-    smooth_train_every: int = 4
+    smooth_train_every: int = 2
     """Environment steps per update of the smooth + recurrent run: 8 sequences x 16 steps
-    every 4 steps replays 32 steps per environment step, half the feed-forward runs' 64, at
-    about a quarter of their update rate on this machine's CPU."""
+    every 2 steps replays 64 steps per environment step, as the feed-forward runs do (an
+    update costs ~3.5x theirs on this machine's CPU, so ~1.7x per environment step)."""
 
     def specs(self) -> list[RunSpec]:
         """Every run, in the order they are started: seed by seed, distilled and baseline
