@@ -8,6 +8,7 @@ nodes:
     module: orbit_sim.node
     params:
       mode: realtime
+      wait_for_subscribers: 1  # the onboard policy node's image subscription
   teacher:
     module: orbit_mpc.node
     params:

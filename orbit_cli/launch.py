@@ -6,8 +6,15 @@ as ``python -m MODULE --ros-args --params-file FILE``, so no install is needed) 
 parameters. ``--set node.param=value`` overrides a parameter (the value is read as YAML),
 ``--steps N`` sets ``sim.max_steps`` and ``--summary PATH`` sets ``sim.summary_path``.
 ``--record PATH`` adds the recorder (orbit_msgs_py.recorder, sim time, every contract topic)
-as node ``recorder``, started first and stopped last, and makes a lockstep sim settle
-``RECORD_SETTLE_S`` before step 0 (unless set), so the recorder sees the whole run.
+as node ``recorder``, started first and stopped last.
+
+The sim's start-up barrier (parameter ``wait_for_subscribers``, unless the profile or
+``--set`` gives it) is the number of launched nodes that subscribe to the camera image: the
+policy and trainer nodes, and a recorder that records the image. They subscribe once their
+imports and checkpoint are loaded, so the sim starts its clock and step 0 only when they are
+ready and a recorder sees the whole run, in both modes. ``--split`` changes nothing here: the
+split policy node is still started by this launcher. A consumer started elsewhere (another
+container or machine) is not counted; set ``sim.wait_for_subscribers`` to the total then.
 
 Every process gets ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (LOCALHOST unless
 told otherwise) and its own process group, so a Ctrl-C reaches the launcher only. ``--split``
@@ -54,9 +61,10 @@ STOP_TIMEOUT_S = 5.0
 KILL_TIMEOUT_S = 2.0
 STATUS_PERIOD_S = 0.25
 STATUS_PERIOD_PLAIN_S = 5.0
-RECORD_SETTLE_S = 3.5
-"""Fast DDS re-announces a participant every 3 s; a recorder that came up before the sim is
-only seen by the sim at that announcement, so a recorded lockstep run waits this long."""
+SIM_MODULE = "orbit_sim.node"
+RECORDER_MODULE = "orbit_msgs_py.recorder"
+IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node")
+"""Modules whose node always subscribes to the camera image (the recorder: see its topics)."""
 
 
 class LaunchError(Exception):
@@ -143,15 +151,33 @@ def apply_overrides(profile: Profile, sets: list[str], steps: int | None = None,
 
 
 def add_recorder(profile: Profile, path: str) -> None:
-    """Add node ``recorder`` writing ``path``, first in start order (so stopped last), and
-    give a lockstep sim :data:`RECORD_SETTLE_S` of settle time unless the profile sets one."""
+    """Add node ``recorder`` writing ``path``, first in start order (so stopped last)."""
     if any(spec.name == "recorder" for spec in profile.nodes):
         raise LaunchError(f"profile {profile.name!r} already has a node 'recorder'")
-    profile.nodes.insert(0, NodeSpec("recorder", "orbit_msgs_py.recorder", {
+    profile.nodes.insert(0, NodeSpec("recorder", RECORDER_MODULE, {
         "path": str(Path(path).resolve()), "use_sim_time": True}))
+
+
+def subscribes_image(spec: NodeSpec) -> bool:
+    """Whether the node subscribes to the camera image (a recorder: unless its ``topics``
+    leave the image out)."""
+    if spec.module in IMAGE_SUBSCRIBERS:
+        return True
+    if spec.module != RECORDER_MODULE:
+        return False
+    from orbit_msgs_py.contract import TOPICS
+
+    topics = {t.strip() for t in str(spec.params.get("topics", "")).split(",") if t.strip()}
+    return not topics or bool(topics & {"image", TOPICS["image"].name})
+
+
+def set_start_barrier(profile: Profile) -> None:
+    """Make each sim wait for the profile's image subscribers (``wait_for_subscribers``),
+    unless the profile or an override sets it."""
+    count = sum(subscribes_image(spec) for spec in profile.nodes)
     for spec in profile.nodes:
-        if spec.name == "sim":
-            spec.params.setdefault("lockstep_settle", RECORD_SETTLE_S)
+        if spec.module == SIM_MODULE:
+            spec.params.setdefault("wait_for_subscribers", count)
 
 
 def module_exists(name: str) -> bool:
@@ -411,6 +437,7 @@ def run(args: argparse.Namespace) -> int:
         if args.record:
             add_recorder(profile, args.record)
         apply_overrides(profile, args.set, args.steps, args.summary)
+        set_start_barrier(profile)
         check_modules(profile)
         if args.split and not any(n.module == POLICY_MODULE for n in profile.nodes):
             raise LaunchError(f"--split: profile {profile.name!r} has no {POLICY_MODULE} node")

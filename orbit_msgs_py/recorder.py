@@ -2,10 +2,13 @@
 
 Every chosen topic (parameter ``topics``, comma-separated names or contract roles; default:
 every topic of the contract) is subscribed raw, with its contract type and QoS, so the CDR
-bytes go to :class:`orbit_msgs_py.bag.BagWriter` untouched. The log time of a message is its
-receive time on the node clock (sim time under ``use_sim_time``); the publish time is the
-message's own stamp (``header.stamp``, or ``clock`` of ``/clock``) read straight from the CDR
-bytes, else the log time.
+bytes go to :class:`orbit_msgs_py.bag.BagWriter` untouched. The image is subscribed last: the
+sim's start-up barrier (``wait_for_subscribers``) counts image subscriptions, and the other
+subscriptions, announced before it, are matched by then, so the bag starts at step 0 of the
+run (and the sim's lazy publishing does not skip a topic of step 0). The log time of a
+message is its receive time on the node clock (sim time under ``use_sim_time``); the
+publish time is the message's own stamp (``header.stamp``, or ``clock`` of ``/clock``) read
+straight from the CDR bytes, else the log time.
 
 Chunks are zstd-compressed and hold at most ``chunk_size`` uncompressed bytes. Every
 ``flush_period`` seconds of wall time the open chunk is closed and everything written is
@@ -84,7 +87,8 @@ class RecorderNode(OrbitNode):
         except (BagError, ValueError) as exc:
             raise NodeStartError(str(exc)) from None
 
-        for spec in specs:
+        image = TOPICS["image"].name
+        for spec in sorted(specs, key=lambda s: s.name == image):  # the image last, see above
             self.create_subscription(spec.msg_type, spec.name, self.writer_for(spec), spec.qos,
                                      raw=True)
         if flush_period > 0:

@@ -10,17 +10,24 @@ base_link) is the action; a malformed one is logged and dropped; its angular par
 (the camera heading follows the image tracker). ``/orbit/sim_stats`` (DiagnosticArray, every
 0.5 s wall) reports env step, loop and command-wait times for the launcher's status line.
 
+Start-up barrier: with ``wait_for_subscribers`` N > 0 the sim publishes nothing (no
+``/clock``, no step 0) until its image topic has at least N matched subscriptions, polled on
+the mode's timer. The consumers (policy, trainer, recorder) subscribe only once their imports
+and checkpoint are loaded, so a matched subscription means a ready consumer. After
+``wait_timeout`` seconds (0: never) it starts anyway with a warning. Once started it never
+waits again.
+
 Modes (parameter ``mode``):
 
 * ``realtime``: a wall-clock timer at T steps the env with the last command (zero-order
   hold); a command older than ``stale_timeout`` is replaced by hovering (zero velocity), with
   a throttled warning.
 * ``lockstep``: publish step k, take the first /cmd_vel received after that, step at once.
-  The first step is published once /cmd_vel has a publisher (plus ``lockstep_settle`` for
-  discovery); if no command comes within ``lockstep_resend`` the same step is published
-  again, so a responder must answer each stamp once (duplicates are ignored by the orbit
-  nodes). Under a seed the trajectory equals OrbitEnv stepped in-process with the same
-  actions.
+  The first step is published once /cmd_vel has a publisher and the start-up barrier is
+  passed (both for ``lockstep_settle``, for discovery); if no command comes within
+  ``lockstep_resend`` the same step is published again, so a responder must answer each
+  stamp once (duplicates are ignored by the orbit nodes). Under a seed the trajectory equals
+  OrbitEnv stepped in-process with the same actions.
 
 After the terminal (terminated/truncated) step has been published, the next command (or
 tick) starts the next episode instead of stepping; so does a call of ``~/reset``
@@ -104,10 +111,17 @@ class SimNode(OrbitNode):
         self.max_steps = self.param("max_steps", 0, "exit after this many env steps (0: never)")
         self.summary_path = self.param("summary_path", "", "write the run's metrics here on exit")
         self.record_timing = self.param("record_timing", False, "per-step timing in the summary")
-        self.settle_s = self.param("lockstep_settle", 0.5, "wait after /cmd_vel is published (s)")
+        self.settle_s = self.param("lockstep_settle", 0.5,
+                                   "wait after /cmd_vel is published and the barrier passed (s)")
         self.resend_s = self.param("lockstep_resend", 2.0, "re-publish a step unanswered this long")
+        self.wait_subs = self.param("wait_for_subscribers", 0,
+                                    "image subscriptions to wait for before step 0 (0: none)")
+        self.wait_timeout_s = self.param("wait_timeout", 60.0,
+                                         "then start anyway, with a warning (s; 0: never)")
         if self.mode not in MODES:
             raise NodeStartError(f"parameter mode: {self.mode!r} is not one of {MODES}")
+        if self.wait_subs < 0 or self.wait_timeout_s < 0:
+            raise NodeStartError("parameters wait_for_subscribers and wait_timeout must be >= 0")
         try:
             self.env = OrbitEnv(load_scene(scene))
         except (SceneError, FileNotFoundError) as exc:
@@ -142,6 +156,8 @@ class SimNode(OrbitNode):
         self.cmd_t: float | None = None
         self.waiting = False
         self.ready_since: float | None = None
+        self.barrier_passed = self.wait_subs == 0
+        self.created_t = time.perf_counter()
         self.pub_t = 0.0
         self.first_pub_t: float | None = None
         self.last_step_t = 0.0
@@ -184,7 +200,8 @@ class SimNode(OrbitNode):
     def on_tick(self) -> None:
         """Realtime: step with the held command, or hover when it is stale."""
         if self.last_ns < 0:
-            self.new_episode()
+            if self.subscribers_ready(time.perf_counter()):
+                self.new_episode()
             return
         age = math.inf if self.cmd_t is None else time.perf_counter() - self.cmd_t
         action = self.cmd
@@ -197,13 +214,17 @@ class SimNode(OrbitNode):
         self.advance(action)
 
     def on_watch(self) -> None:
-        """Lockstep: start once a command publisher exists; re-publish an unanswered step."""
+        """Lockstep: start once a command publisher exists and the start-up barrier is passed;
+        re-publish an unanswered step."""
         now = time.perf_counter()
         if self.last_ns < 0:
+            subscribed = self.subscribers_ready(now)
             if self.cmd_sub.get_publisher_count() == 0:
                 self.ready_since = None
                 self.get_logger().info("waiting for a /cmd_vel publisher",
                                        throttle_duration_sec=5.0)
+            elif not subscribed:
+                self.ready_since = None
             elif self.ready_since is None:
                 self.ready_since = now
             elif now - self.ready_since >= self.settle_s:
@@ -214,6 +235,27 @@ class SimNode(OrbitNode):
             self.get_logger().warn(f"no /cmd_vel for step {self.env.steps} in {self.resend_s} s:"
                                    " publishing it again")
             self.publish(self.last_step)
+
+    def subscribers_ready(self, now: float) -> bool:
+        """The start-up barrier: whether the image has ``wait_for_subscribers`` matched
+        subscriptions, or ``wait_timeout`` has passed (with a warning). Passed once, it stays
+        passed."""
+        if self.barrier_passed:
+            return True
+        count = self.pubs["image"].get_subscription_count()
+        waited = now - self.created_t
+        log = self.get_logger()
+        if count >= self.wait_subs:
+            log.info(f"{count} image subscriber(s) after {waited:.1f} s: starting")
+            self.barrier_passed = True
+        elif self.wait_timeout_s and waited >= self.wait_timeout_s:
+            log.warning(f"only {count} of {self.wait_subs} image subscriber(s) after "
+                        f"{self.wait_timeout_s:g} s (wait_timeout): starting anyway")
+            self.barrier_passed = True
+        else:
+            log.info(f"waiting for {self.wait_subs} image subscriber(s), {count} so far",
+                     throttle_duration_sec=5.0)
+        return self.barrier_passed
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response
                  ) -> Trigger.Response:

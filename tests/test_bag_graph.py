@@ -21,11 +21,11 @@ from sensor_msgs.msg import Image
 
 from orbit_cli.bag import main as bag_main
 from orbit_cli.launch import (
-    RECORD_SETTLE_S,
     LaunchError,
     add_recorder,
     apply_overrides,
     load_profile,
+    set_start_barrier,
 )
 from orbit_msgs_py import codecs
 from orbit_msgs_py.bag import BagReader, BagWriter
@@ -192,8 +192,8 @@ def test_kill_9_recorder_then_salvage_recovers_every_flushed_step(tmp_path: Path
     ros.node.create_subscription(DiagnosticArray, TOPICS["step_info"].name,
                                  lambda m: infos.append(codecs.stamp_ns(m)),
                                  TOPICS["step_info"].qos)
-    sim = procs.node("orbit_sim.node", "-p", "mode:=lockstep", "-p", "lockstep_settle:=3.5",
-                     "-p", "lockstep_resend:=60.0")
+    sim = procs.node("orbit_sim.node", "-p", "mode:=lockstep", "-p", "wait_for_subscribers:=2",
+                     "-p", "lockstep_resend:=60.0")  # the recorder's and the test's images
     assert ros.spin_until(lambda: len(infos) >= 20, START_TIMEOUT), procs.output(sim)
     answering[0] = False
     ros.spin_for(1.5)  # the graph idles; the recorder flushes
@@ -260,6 +260,7 @@ def test_launcher_record_adds_the_recorder_first() -> None:
     assert (recorder.name, recorder.module) == ("recorder", "orbit_msgs_py.recorder")
     assert recorder.params["use_sim_time"] is True and Path(recorder.params["path"]).is_absolute()
     assert recorder.params["chunk_size"] == 4096
-    assert profile.node("sim").params["lockstep_settle"] == RECORD_SETTLE_S
+    set_start_barrier(profile)
+    assert profile.node("sim").params["wait_for_subscribers"] == 1  # the teacher takes no image
     with pytest.raises(LaunchError, match="recorder"):
         add_recorder(profile, "again.mcap")

@@ -25,6 +25,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from orbit_cli.launch import LaunchError, apply_overrides, load_profile, profile_names
 from orbit_mpc.teacher import MPCTeacher
 from orbit_msgs_py import codecs
+from orbit_msgs_py.bag import BagReader
 from orbit_msgs_py.contract import STEP_NS, TOPICS
 from orbit_msgs_py.validate import MessageError
 from orbit_policy.checkpoint import save_policy
@@ -199,6 +200,26 @@ def test_fly_profile_policy_sees_only_the_image(tmp_path: Path, procs, ros, ros_
     moving = [m for _, m in cmds if not is_zero(m)]
     assert len(moving) >= 100, f"only {len(moving)} policy commands seen"
     assert all(math.isfinite(m.linear.x) for m in moving)
+
+
+def test_realtime_fly_with_record_starts_when_policy_and_recorder_are_ready(
+        tmp_path: Path, procs, ros_domain: int, checkpoint: Path) -> None:
+    """The launcher makes the realtime sim wait for the policy and the recorder (two image
+    subscribers): the policy answers from step 0 on, and the bag holds step 0."""
+    bag, summary = tmp_path / "fly.mcap", tmp_path / "summary.json"
+    proc = launch(procs, ros_domain, "fly", "--set", f"policy.checkpoint={checkpoint}",
+                  "--set", "sim.start=0,0", "--steps", "10", "--summary", str(summary),
+                  "--record", str(bag))
+    code, out = procs.wait(proc, RUN_TIMEOUT + START_TIMEOUT)
+    assert code == 0, out
+    assert "2 image subscriber(s) after" in out and "starting anyway" not in out, out
+    run = json.loads(summary.read_text())
+    assert run["steps"] == 10 and run["stale_steps"] <= 1, run  # no hover while loading torch
+    with BagReader(bag) as reader:
+        infos = [codecs.decode_step_info(m.message) for m in
+                 reader.messages(topics=["/orbit/step_info"])]
+    assert (infos[0]["episode"], infos[0]["step"]) == (0, 0), infos[:3]
+    assert [i["step"] for i in infos] == list(range(len(infos))) and len(infos) >= 10
 
 
 def test_policy_failsafe_then_sigint_shutdown(procs, ros, checkpoint: Path) -> None:
