@@ -8,7 +8,9 @@ nodes:
     module: orbit_sim.node
     params:
       mode: realtime
-      wait_for_subscribers: 1  # the onboard policy node's image subscription
+      # the onboard policy node's image subscription; with --record pass
+      # --set sim.wait_for_subscribers=2 so that the recorder is waited for too
+      wait_for_subscribers: 1
   teacher:
     module: orbit_mpc.node
     params:

@@ -165,10 +165,12 @@ def subscribes_image(spec: NodeSpec) -> bool:
         return True
     if spec.module != RECORDER_MODULE:
         return False
-    from orbit_msgs_py.contract import TOPICS
+    from orbit_msgs_py.contract import TOPICS, resolve_topics
 
-    topics = {t.strip() for t in str(spec.params.get("topics", "")).split(",") if t.strip()}
-    return not topics or bool(topics & {"image", TOPICS["image"].name})
+    try:
+        return TOPICS["image"] in resolve_topics(str(spec.params.get("topics") or ""))
+    except ValueError:
+        return False  # the recorder itself will refuse to start, naming the topic
 
 
 def set_start_barrier(profile: Profile) -> None:

@@ -150,6 +150,23 @@ def spec_for_topic(name: str) -> TopicSpec | None:
     return None
 
 
+def resolve_topics(text: str) -> list[TopicSpec]:
+    """The contract specs for a comma-separated list of topic names or roles ('' = all);
+    ValueError on a topic the contract does not have."""
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    if not names:
+        return list(TOPICS.values())
+    specs = []
+    for name in names:
+        spec = TOPICS.get(name) or spec_for_topic(name)
+        if spec is None:
+            raise ValueError(f"topic {name!r} is not in the contract (known: "
+                             f"{', '.join(s.name for s in TOPICS.values())})")
+        if spec not in specs:
+            specs.append(spec)
+    return specs
+
+
 def msg_type_name(cls: Any) -> str:
     """``"pkg/msg/Type"`` for an rclpy message class or instance."""
     if not isinstance(cls, type):
@@ -208,6 +225,7 @@ __all__ = [
     "TopicSpec",
     "msg_class",
     "msg_type_name",
+    "resolve_topics",
     "spec_for_topic",
     "step_stamp_ns",
 ]

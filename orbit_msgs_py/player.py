@@ -19,13 +19,12 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 
-from rclpy.duration import Duration
 from rclpy.publisher import Publisher
 
 from orbit_msgs_py import codecs
 from orbit_msgs_py.bag import BagError, BagMessage, BagReader, qos_profiles_from_yaml
 from orbit_msgs_py.contract import RELIABLE_QOS, TOPICS, msg_class, spec_for_topic
-from orbit_msgs_py.runtime import ACK_TIMEOUT_S, NodeStartError, OrbitNode, run
+from orbit_msgs_py.runtime import NodeStartError, OrbitNode, run, wait_for_acks
 
 TICK_S = 0.005
 """Period of the playback timer (wall time)."""
@@ -128,8 +127,7 @@ class PlayerNode(OrbitNode):
 
     def on_shutdown(self) -> None:
         """Wait until reliable subscribers acknowledged the last messages; release the bag."""
-        for pub in self.pubs.values():
-            pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+        wait_for_acks(list(self.pubs.values()))
         self.reader.close()
 
 

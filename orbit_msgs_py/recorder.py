@@ -25,28 +25,12 @@ import time
 from collections.abc import Callable
 
 from orbit_msgs_py.bag import DEFAULT_CHUNK_SIZE, BagError, BagWriter
-from orbit_msgs_py.contract import TOPICS, TopicSpec, spec_for_topic
+from orbit_msgs_py.contract import TOPICS, TopicSpec, resolve_topics
 from orbit_msgs_py.runtime import NodeStartError, OrbitNode, run
 
 STAMPED_FIRST_FIELDS = ("std_msgs/Header", "builtin_interfaces/Time")
 """A message whose first field has one of these types starts with its stamp."""
 _CDR_LE = 0x01
-
-
-def resolve_topics(text: str) -> list[TopicSpec]:
-    """The contract specs for a comma-separated list of topic names or roles ('' = all)."""
-    names = [t.strip() for t in text.split(",") if t.strip()]
-    if not names:
-        return list(TOPICS.values())
-    specs = []
-    for name in names:
-        spec = TOPICS.get(name) or spec_for_topic(name)
-        if spec is None:
-            raise NodeStartError(f"topic {name!r} is not in the contract (known: "
-                                 f"{', '.join(s.name for s in TOPICS.values())})")
-        if spec not in specs:
-            specs.append(spec)
-    return specs
 
 
 def has_leading_stamp(msg_type: type) -> bool:
@@ -78,8 +62,8 @@ class RecorderNode(OrbitNode):
         overwrite = self.param("overwrite", False, "replace an existing file")
         if not path:
             raise NodeStartError("parameter path: the output .mcap file is required")
-        specs = resolve_topics(topics)
         try:
+            specs = resolve_topics(topics)
             self.writer = BagWriter(path, chunk_size=chunk_size, compression=compression,
                                     overwrite=overwrite)
             for spec in specs:

@@ -22,6 +22,7 @@ import gc
 import os
 import signal
 import sys
+import time
 import traceback
 from collections.abc import Callable
 from typing import Any
@@ -130,10 +131,22 @@ class OrbitNode(Node):
         """Called once before the node is destroyed (override: final commands, summaries)."""
 
 
+def wait_for_acks(publishers: list[Publisher], timeout_s: float = ACK_TIMEOUT_S) -> bool:
+    """Wait, at most ``timeout_s`` in all, until the reliable subscribers of ``publishers``
+    acknowledged every message (best-effort ones need no acknowledgement); True if all did."""
+    deadline = time.monotonic() + timeout_s
+    acked = True
+    for pub in publishers:
+        if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+            remaining = Duration(seconds=max(0.0, deadline - time.monotonic()))
+            acked = pub.wait_for_all_acked(remaining) and acked
+    return acked
+
+
 def publish_final_zero(publisher: Publisher) -> bool:
     """Publish a zero Twist and wait until reliable subscribers acknowledged it."""
     publisher.publish(Twist())
-    return publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+    return wait_for_acks([publisher])
 
 
 def stats_message(name: str, ns: int, values: dict[str, Any]) -> DiagnosticArray:

@@ -49,18 +49,16 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Twist
-from rclpy.duration import Duration
-from rclpy.qos import ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from orbit_msgs_py import codecs
-from orbit_msgs_py.contract import TOPICS
 from orbit_msgs_py.runtime import (
     ACK_TIMEOUT_S,
     NodeStartError,
     OrbitNode,
     run,
     stats_message,
+    wait_for_acks,
 )
 from orbit_msgs_py.validate import MessageError
 from orbit_sim.env import OrbitEnv
@@ -246,7 +244,7 @@ class SimNode(OrbitNode):
         waited = now - self.created_t
         log = self.get_logger()
         if count >= self.wait_subs:
-            log.info(f"{count} image subscriber(s) after {waited:.1f} s: starting")
+            log.info(f"{count} image subscriber(s) after {waited:.1f} s: start-up barrier passed")
             self.barrier_passed = True
         elif self.wait_timeout_s and waited >= self.wait_timeout_s:
             log.warning(f"only {count} of {self.wait_subs} image subscriber(s) after "
@@ -390,24 +388,18 @@ class SimNode(OrbitNode):
 
     # --- shutdown -----------------------------------------------------------------------------
 
-    def wait_for_acks(self, timeout_s: float = ACK_TIMEOUT_S) -> bool:
-        """Wait, at most ``timeout_s`` in all, until the reliable subscribers (a recorder, the
-        trainer) acknowledged every message, so they get the final step; best-effort topics
-        (image, scan, clock) cannot be waited for. True if everything was acknowledged."""
-        deadline = time.monotonic() + timeout_s
-        acked = True
-        for role, pub in self.pubs.items():
-            if TOPICS[role].qos.reliability == ReliabilityPolicy.RELIABLE:
-                remaining = Duration(seconds=max(0.0, deadline - time.monotonic()))
-                acked = pub.wait_for_all_acked(remaining) and acked
-        return acked
-
     def on_shutdown(self) -> None:
-        """Let reliable subscribers take the last step, then write the summary of the run (a
-        cut-short episode is included, marked so)."""
-        if not self.wait_for_acks():
-            self.get_logger().warning("not every reliable subscriber acknowledged the last "
-                                      f"step within {ACK_TIMEOUT_S} s")
+        """Let reliable subscribers (a recorder, the trainer) take the last step, then write
+        the summary of the run (a cut-short episode is included, marked so). The best-effort
+        image, scan and clock of the last step cannot be waited for."""
+        try:
+            acked = wait_for_acks(list(self.pubs.values()))
+        except Exception as exc:  # the context is already shut down: nothing to wait for
+            self.get_logger().warning(f"cannot wait for acknowledgements: {exc!r}")
+        else:
+            if not acked:
+                self.get_logger().warning("not every reliable subscriber acknowledged the "
+                                          f"last step within {ACK_TIMEOUT_S} s")
         if self.metrics is not None and not self.episode_over and self.metrics.rewards:
             self.finish_episode(complete=False)
         if self.summary_path:

@@ -5,7 +5,18 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+_Config = TypeVar("_Config")
+
+
+def _from_dict(cls: type[_Config], d: dict[str, Any]) -> _Config:
+    """``cls(**d)``, refusing keys that are not fields of ``cls`` (a missing key takes the
+    field's default)."""
+    unknown = set(d) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields: {sorted(unknown)}")
+    return cls(**d)
 
 
 @dataclass(frozen=True)
@@ -141,10 +152,7 @@ class DDPGConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DDPGConfig:
         """Inverse of `to_dict`; unknown keys raise ValueError."""
-        unknown = set(d) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"unknown DDPGConfig fields: {sorted(unknown)}")
-        return cls(**d)
+        return _from_dict(cls, d)
 
 
 @dataclass(frozen=True)
@@ -171,6 +179,11 @@ class TrainConfig:
     """torch intra-op threads for the updates; the sim and the MPC use the other core."""
     save_buffer: bool = True
     """Store the replay buffer with each checkpoint, for an exact resume."""
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Inverse of ``dataclasses.asdict``; unknown keys raise ValueError."""
+        return _from_dict(cls, d)
 
 
 @dataclass(frozen=True)

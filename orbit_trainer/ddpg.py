@@ -123,7 +123,8 @@ class DDPGAgent:
         Returned: critic_loss, actor_q_loss (-Q), distill_loss (l of eq. 7, after the
         Q-filter), actor_loss, q_mean, target_q_mean (mean TD target y), lambda (the weight
         used in this update), q_filter_share (share of samples distilled; 1 without filter)
-        and q_scale (what -Q is divided by: max(mean |Q(o, mu(o))|, 1) with normalise_q, else 1).
+        and q_scale (what -Q is divided by: max(mean |Q(o, mu(o))|, 1) with normalise_q and
+        lambda > 0, else 1).
         """
         cfg, b = self.cfg, _window(batch, self.recurrent)
         high = self.actor.action_high

@@ -100,7 +100,8 @@ def open_run(cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig) -> dict[s
     mine = run_config(cfg, ddpg, policy)
     if conf.exists():
         theirs = json.loads(conf.read_text())
-        same = (dataclasses.replace(TrainConfig(**theirs["train"]), episodes=cfg.episodes) == cfg
+        same = (dataclasses.replace(TrainConfig.from_dict(theirs["train"]),
+                                    episodes=cfg.episodes) == cfg
                 and DDPGConfig.from_dict(theirs["ddpg"]) == ddpg
                 and PolicyConfig.from_dict(theirs["policy"]) == policy)
         if not same:

@@ -101,10 +101,11 @@ class TrainerNode(OrbitNode):
 
         self.cmd_pub = self.contract_publisher("cmd_vel")
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
-        self.contract_subscription("image", self.on_image)
         self.contract_subscription("step_info", self.on_info)
         self.contract_subscription("reward", self.on_reward)
         self.contract_subscription("teacher_cmd_vel", self.on_teacher)
+        # last: the sim's start-up barrier counts image subscriptions as "ready"
+        self.contract_subscription("image", self.on_image)
         self.steady_timer(WATCH_PERIOD_S, self.on_watch)
 
         self.t0 = time.perf_counter()
