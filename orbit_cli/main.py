@@ -76,7 +76,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                            distilled_episodes=args.distilled_episodes,
                            baseline_episodes=args.baseline_episodes,
                            smooth_episodes=args.smooth_episodes, runs=args.runs, out=args.out,
-                           jobs=args.jobs, distill_lambda=args.distill_lambda)
+                           jobs=args.jobs, distill_lambda=args.distill_lambda,
+                           learning_starts=args.learning_starts,
+                           normalise_q=args.normalise_q)
     walls = {} if args.report_only else run_trainings(cfg)
     result = report(cfg, walls)
     print(json.dumps({"table_i": {k: {st: v[st]["mean_reward"] for st in v}
@@ -127,20 +129,21 @@ def run_bench(what: str, scene: str, steps: int | None) -> dict:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.what != "all":
-        print(json.dumps(run_bench(args.what, args.scene, args.steps)))
-        return 0
     import platform
     import time
 
-    results: dict = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                     "machine": f"{platform.platform()}, {os.cpu_count()} CPUs",
-                     "load_average_1min_before": os.getloadavg()[0]}
-    for what in BENCHES:
+    results: dict = {}
+    if args.out and Path(args.out).exists():
+        results = json.loads(Path(args.out).read_text())
+    for what in BENCHES if args.what == "all" else (args.what,):
+        run = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+               "machine": f"{platform.platform()}, {os.cpu_count()} CPUs",
+               "load_average_1min_before": os.getloadavg()[0]}
         t0 = time.perf_counter()
-        results[what] = run_bench(what, args.scene, None)
-        results[what]["bench_wall_s"] = time.perf_counter() - t0
-        print(f"{what}: {json.dumps(results[what])}", flush=True)
+        run.update(run_bench(what, args.scene, args.steps if args.what != "all" else None))
+        run["bench_wall_s"] = time.perf_counter() - t0
+        results[what] = run
+        print(f"{what}: {json.dumps(run)}", flush=True)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
@@ -230,6 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)
     x.add_argument("--distill-lambda", type=float, default=ExperimentConfig.distill_lambda,
                    help="λ of eq. 7 for the distilled runs")
+    x.add_argument("--learning-starts", type=int, default=ExperimentConfig.learning_starts,
+                   help="environment steps before the first update, in every run")
+    x.add_argument("--normalise-q", action=argparse.BooleanOptionalAction,
+                   default=ExperimentConfig.normalise_q,
+                   help="TD3+BC normalisation of -Q in the distilled and smooth runs")
     x.add_argument("--report-only", action="store_true",
                    help="rebuild the report from the run directories, train nothing")
     x.set_defaults(func=cmd_experiment)
@@ -258,7 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("what", choices=[*BENCHES, "all"])
     b.add_argument("--scene", default="paper")
     b.add_argument("--steps", type=int, default=None)
-    b.add_argument("--out", help="with `all`: also write the results here (JSON)")
+    b.add_argument("--out", help="also write the results into this JSON file, replacing the "
+                   "entries of the benches run and keeping the others")
     b.set_defaults(func=cmd_bench)
     return p
 

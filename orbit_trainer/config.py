@@ -229,6 +229,12 @@ class ExperimentConfig:
     """Evaluation period of every run (episodes)."""
     distill_lambda: float = DDPGConfig.distill_lambda
     """λ of eq. 7 for the distilled and smooth runs."""
+    learning_starts: int = 250
+    """Environment steps before the first update, in every run. Lower than ``orbit train``'s
+    default: in the warm-up trials (results/trials) updates from step 250 learnt faster."""
+    normalise_q: bool = True
+    """TD3+BC normalisation of the -Q term in the distilled and smooth runs (as in the
+    warm-up trials; no effect at λ = 0)."""
     smooth_batch_size: int = 8
     """Sequences per minibatch of the smooth + recurrent run (each trains seq_len steps)."""
     smooth_train_every: int = 2
@@ -237,16 +243,18 @@ class ExperimentConfig:
     update costs ~3.5x theirs on this machine's CPU, so ~1.7x per environment step)."""
 
     def specs(self) -> list[RunSpec]:
-        """Every run, in the order they are started: seed by seed, distilled and baseline
+        """Every run, in the order they are started: the smooth + recurrent run first (the
+        longest, so that it does not finish alone), then seed by seed, distilled and baseline
         side by side, so that a cut-short experiment still has complete pairs."""
-        every = ("--eval-every", str(self.eval_every))
-        lam = (*every, "--distill-lambda", f"{self.distill_lambda:g}")
-        out = []
+        common = ("--eval-every", str(self.eval_every),
+                  "--learning-starts", str(self.learning_starts))
+        lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}",
+               *(("--normalise-q",) if self.normalise_q else ()))
+        out = [RunSpec("smooth", self.seeds[0], self.smooth_episodes,
+                       (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
+                        "--batch-size", str(self.smooth_batch_size),
+                        "--train-every", str(self.smooth_train_every)))]
         for s in self.seeds:
             out.append(RunSpec("distilled", s, self.distilled_episodes, lam))
-            out.append(RunSpec("baseline", s, self.baseline_episodes, (*every, "--baseline")))
-        out.append(RunSpec("smooth", self.seeds[0], self.smooth_episodes,
-                           (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
-                            "--batch-size", str(self.smooth_batch_size),
-                            "--train-every", str(self.smooth_train_every))))
+            out.append(RunSpec("baseline", s, self.baseline_episodes, (*common, "--baseline")))
         return [s for s in out if s.episodes > 0]
