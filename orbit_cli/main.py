@@ -78,7 +78,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                            smooth_episodes=args.smooth_episodes, runs=args.runs, out=args.out,
                            jobs=args.jobs, distill_lambda=args.distill_lambda,
                            learning_starts=args.learning_starts,
-                           normalise_q=args.normalise_q)
+                           normalise_q=args.normalise_q,
+                           install_default=args.install_default)
     walls = {} if args.report_only else run_trainings(cfg)
     result = report(cfg, walls)
     print(json.dumps({"table_i": {k: {st: v[st]["mean_reward"] for st in v}
@@ -238,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--normalise-q", action=argparse.BooleanOptionalAction,
                    default=ExperimentConfig.normalise_q,
                    help="TD3+BC normalisation of -Q in the distilled and smooth runs")
+    x.add_argument("--install-default", action=argparse.BooleanOptionalAction,
+                   default=ExperimentConfig.install_default,
+                   help="copy the best distilled seed's checkpoint to the default policy")
     x.add_argument("--report-only", action="store_true",
                    help="rebuild the report from the run directories, train nothing")
     x.set_defaults(func=cmd_experiment)

@@ -225,6 +225,9 @@ class ExperimentConfig:
     """Where the report goes (committed)."""
     jobs: int = 2
     """Training processes at a time (one torch thread each)."""
+    install_default: bool = True
+    """Copy the best distilled seed's last checkpoint to the package's default policy
+    (``orbit_policy/checkpoints/default.safetensors``)."""
     eval_every: int = 10
     """Evaluation period of every run (episodes)."""
     distill_lambda: float = DDPGConfig.distill_lambda

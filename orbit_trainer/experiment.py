@@ -213,7 +213,7 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
                 if any(r[k] is not None for r in sel) else None for k in keys}
             summary[ctrl][st]["n"] = len(sel)
     mpc_score = float(np.mean([summary["mpc"][st]["mean_reward"][0] for st in starts]))
-    default = install_default_policy(cfg, rows)
+    default = install_default_policy(cfg, rows) if cfg.install_default else None
     curves = learning_curves(cfg, mpc_score, out)
 
     for name, label in (("distilled", "MPC-distilled DDPG"), ("smooth",
@@ -238,20 +238,25 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
 
 
 def install_default_policy(cfg: ExperimentConfig, rows: list[dict[str, Any]]) -> dict | None:
-    """Copy the last checkpoint of the best distilled seed (mean reward over both starts) to
-    ``orbit_policy/checkpoints/default.safetensors``, the policy used when none is named."""
+    """Copy the last checkpoint of the best distilled seed to
+    ``orbit_policy/checkpoints/default.safetensors``, the policy used when none is named: of
+    the seeds that collide from neither start, the one with the best mean reward over both
+    (any seed if all collide)."""
     scores: dict[int, list[float]] = {}
+    collided: set[int] = set()
     for r in rows:
         if r["controller"] == "distilled":
             scores.setdefault(int(r["seed"]), []).append(float(r["mean_reward"]))
+            if float(r["collisions"]) > 0:
+                collided.add(int(r["seed"]))
     if not scores:
         return None
-    seed = max(scores, key=lambda s: np.mean(scores[s]))
+    seed = max(scores, key=lambda s: (s not in collided, np.mean(scores[s])))
     src = RunSpec("distilled", seed, cfg.distilled_episodes, ()).directory(Path(cfg.runs))
     DEFAULT_CHECKPOINT.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src / "last.safetensors", DEFAULT_CHECKPOINT)
     return {"seed": seed, "source": str(src / "last.safetensors"),
-            "mean_reward": float(np.mean(scores[seed]))}
+            "mean_reward": float(np.mean(scores[seed])), "collision_free": seed not in collided}
 
 
 def _fmt(cell: tuple[float, float] | None, digits: int = 3) -> str:
@@ -304,7 +309,9 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
     if d:
         lines += ["", f"The committed default policy (`orbit_policy/checkpoints/default."
                   f"safetensors`) is the last checkpoint of distilled seed {d['seed']}, the "
-                  f"seed whose final policy scores best here ({d['mean_reward']:.3f})."]
+                  f"seed whose final policy scores best here ({d['mean_reward']:.3f})"
+                  + (" of those that do not collide." if d["collision_free"] else
+                     "; every seed collides from some start.")]
     lines += ["", "## Runs", "", "Only complete runs (episodes = budget) enter the tables; "
               "a run cut short shows in the learning curves up to where it got.", "",
               "| run | episodes / budget | env steps | updates | wall time |",
@@ -313,6 +320,10 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
         wall = f"{r['wall_s'] / 60:.1f} min" if r["wall_s"] else "n/a"
         lines.append(f"| {name} | {r['episodes']} / {r['budget']} | {r['env_steps']:.0f} | "
                      f"{r['updates']:.0f} | {wall} |")
+    lines += ["", "Each run is `orbit train --scene " + cfg.scene
+              + " --episodes N --seed S --out DIR` with these arguments:", ""]
+    commands = {spec.name: " ".join(spec.args) for spec in cfg.specs()}
+    lines += [f"- {name}: `{args}`" for name, args in commands.items()]
     m = result["machine"]
     lines += ["", f"Machine: {m['platform']}, {m['cpus']} CPUs, Python {m['python']}, no GPU. "
               "Wall time is the training loop's own time (collection + updates + evals), "

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from orbit_sim.scene import SCENES_DIR, calibration_path
 
 REPO = Path(__file__).resolve().parents[1]
 TAG_VAR = "ORBIT_TEST_TAG"
@@ -189,3 +192,20 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+def short_scene_file(tmp_path: Path, max_steps: int) -> Path:
+    """The paper scene with ``max_steps``-step episodes (and its calibration), in tmp_path."""
+    src = SCENES_DIR / "paper.toml"
+    text = src.read_text().replace("max_steps = 100", f"max_steps = {max_steps}")
+    assert f"max_steps = {max_steps}\n" in text
+    path = tmp_path / "short.toml"
+    path.write_text(text)
+    shutil.copy(calibration_path(src), calibration_path(path))
+    return path
+
+
+@pytest.fixture
+def short_scene(tmp_path: Path) -> Path:
+    """The paper scene with 12-step episodes."""
+    return short_scene_file(tmp_path, 12)

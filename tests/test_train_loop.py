@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import shutil
 from pathlib import Path
 
 import pytest
@@ -11,19 +10,8 @@ import torch
 
 from orbit_policy.checkpoint import load_policy
 from orbit_policy.config import PolicyConfig
-from orbit_sim.scene import SCENES_DIR
 from orbit_trainer.config import DDPGConfig, TrainConfig
 from orbit_trainer.loop import Trainer
-
-
-@pytest.fixture
-def short_scene(tmp_path: Path) -> Path:
-    """The paper scene with 12-step episodes."""
-    text = (SCENES_DIR / "paper.toml").read_text().replace("max_steps = 100", "max_steps = 12")
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    shutil.copy(SCENES_DIR / "paper.calibration.json", tmp_path / "short.calibration.json")
-    return path
 
 
 def make(scene: Path, out: Path, episodes: int) -> Trainer:

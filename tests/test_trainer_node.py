@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import random
-import shutil
 import signal
 import time
 from pathlib import Path
@@ -22,11 +21,11 @@ from orbit_msgs_py.contract import REWARD_TERMS, STEP_NS, TOPICS
 from orbit_msgs_py.runtime import STATS_QOS, stats_values
 from orbit_policy.checkpoint import load_policy, load_training_state
 from orbit_policy.config import PolicyConfig
-from orbit_sim.scene import SCENES_DIR, calibration_path
 from orbit_trainer.assembly import StepInfo, Transition, TransitionAssembler, store
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import DDPGConfig, TrainConfig
 from orbit_trainer.loop import Trainer
+from tests.conftest import short_scene_file
 
 T = STEP_NS
 SHAPE = (4, 4, 3)
@@ -175,17 +174,6 @@ GRAPH_TIMEOUT = 150.0
 DEEP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def short_scene(tmp_path: Path) -> Path:
-    """The paper scene with short episodes (and its calibration)."""
-    src = SCENES_DIR / "paper.toml"
-    text = src.read_text().replace("max_steps = 100", f"max_steps = {EPISODE_STEPS}")
-    assert f"max_steps = {EPISODE_STEPS}\n" in text
-    path = tmp_path / "short.toml"
-    path.write_text(text)
-    shutil.copy(calibration_path(src), calibration_path(path))
-    return path
-
-
 def by_stamp(ros, msg_type: type, role: str, qos=DEEP_QOS) -> dict[int, object]:
     """Subscribe the test node to a contract topic; the dict fills with {stamp: message}."""
     out: dict[int, object] = {}
@@ -212,7 +200,7 @@ def in_process_buffer(scene: Path, out: Path) -> tuple[ReplayBuffer, int]:
 
 def test_train_profile_learns_what_the_in_process_loop_learns(tmp_path: Path, procs, ros,
                                                               ros_domain: int) -> None:
-    scene, out = short_scene(tmp_path), tmp_path / "run"
+    scene, out = short_scene_file(tmp_path, EPISODE_STEPS), tmp_path / "run"
     rewards = by_stamp(ros, DiagnosticArray, "reward")
     infos = by_stamp(ros, DiagnosticArray, "step_info")
     teacher = by_stamp(ros, TwistStamped, "teacher_cmd_vel")
