@@ -88,6 +88,22 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_imitate(args: argparse.Namespace) -> int:
+    import torch
+
+    from orbit_trainer.imitation import ImitationConfig, imitate
+
+    torch.set_num_threads(1)
+    cfg = ImitationConfig(run=args.run, updates=args.updates, batch_size=args.batch_size,
+                          lr=args.lr, holdout=args.holdout, trunk=args.trunk, seed=args.seed,
+                          scene=args.scene, out=args.out)
+    report = imitate(cfg, progress=not args.no_progress)
+    print(json.dumps({k: report[k] for k in ("zero_action_loss", "run_policy_heldout_loss",
+                                             "final_heldout_loss")}
+                     | {name: e["mean_reward"] for name, e in report["eval"].items()}))
+    return 0
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from orbit_sim.calibrate import calibrate
     from orbit_sim.scene import calibration_path, load_scene, scene_path
@@ -245,6 +261,24 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--report-only", action="store_true",
                    help="rebuild the report from the run directories, train nothing")
     x.set_defaults(func=cmd_experiment)
+
+    from orbit_trainer.imitation import ImitationConfig
+
+    im = sub.add_parser("imitate", help="fit an actor to the MPC on a run's buffer (the "
+                        "distillation term alone) and evaluate it")
+    im.add_argument("run", help="training run directory (buffer.npz, last.safetensors)")
+    im.add_argument("--updates", type=int, default=ImitationConfig.updates)
+    im.add_argument("--batch-size", type=int, default=ImitationConfig.batch_size)
+    im.add_argument("--lr", type=float, default=ImitationConfig.lr)
+    im.add_argument("--holdout", type=float, default=ImitationConfig.holdout,
+                    help="share of the episodes held out")
+    im.add_argument("--trunk", choices=["small", "nature"], default=ImitationConfig.trunk,
+                    help="default: the run's")
+    im.add_argument("--seed", type=int, default=ImitationConfig.seed)
+    im.add_argument("--scene", default=ImitationConfig.scene)
+    im.add_argument("--out", default=ImitationConfig.out)
+    im.add_argument("--no-progress", action="store_true")
+    im.set_defaults(func=cmd_imitate)
 
     c = sub.add_parser("calibrate", help="fit p(d) of the occlusion reward for a scene")
     c.add_argument("--scene", default="paper")

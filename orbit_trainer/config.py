@@ -10,6 +10,12 @@ from typing import Any, TypeVar
 _Config = TypeVar("_Config")
 
 
+def integer(name: str, v: int, low: int) -> None:
+    """ValueError unless ``v`` is an int (not a bool) >= ``low``."""
+    if isinstance(v, bool) or not isinstance(v, int) or v < low:
+        raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+
+
 def _from_dict(cls: type[_Config], d: dict[str, Any]) -> _Config:
     """``cls(**d)``, refusing keys that are not fields of ``cls`` (a missing key takes the
     field's default)."""
@@ -99,10 +105,6 @@ class DDPGConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
 
-        def integer(name: str, v: int, low: int) -> None:
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
-
         positive("actor_lr", self.actor_lr)
         positive("critic_lr", self.critic_lr)
         if not (isinstance(self.gamma, (int, float)) and 0 <= self.gamma < 1):
@@ -179,6 +181,10 @@ class TrainConfig:
     """torch intra-op threads for the updates; the sim and the MPC use the other core."""
     save_buffer: bool = True
     """Store the replay buffer with each checkpoint, for an exact resume."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "eval_every", "checkpoint_every", "torch_threads"):
+            integer(name, getattr(self, name), 1)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:

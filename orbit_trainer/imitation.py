@@ -1,0 +1,169 @@
+"""``orbit imitate``: how well can an image-only actor imitate the MPC at all?
+
+The distillation term of eq. 7 alone, as supervised regression: a fresh actor (same config as
+a training run's, or another trunk) is fitted to a_MPC on the observations of that run's
+replay buffer (the states the learner visited, labelled by the teacher at collection time),
+with whole episodes held out for validation. Then it is evaluated from the paper starts
+beside the run's own policy and the MPC.
+
+If this regression cannot get its held-out loss far below what the DDPG run's distillation
+loss settles at, then the image does not carry what the teacher acts on (the MPC sees the
+state, including the phase of the time-parameterised reference q_d(t), and its previous
+action), and no amount of distillation closes the gap; if it can, the gap comes from the
+DDPG run's budget.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from orbit_mpc.teacher import MPCTeacher
+from orbit_policy.checkpoint import load_policy, save_policy
+from orbit_policy.controller import PolicyController
+from orbit_policy.nets import Actor
+from orbit_sim.env import OrbitEnv
+from orbit_sim.rollout import EpisodeResult, run_episode
+from orbit_sim.scene import load_scene
+from orbit_trainer.buffer import ReplayBuffer
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """What ``orbit imitate`` fits and where it writes."""
+
+    run: str
+    """Training run directory: its ``buffer.npz`` is the data, its ``last.safetensors`` the
+    actor config, scene and the policy compared against."""
+    updates: int = 4_000
+    """Adam steps of the regression."""
+    batch_size: int = 64
+    """Minibatch size (as the DDPG runs)."""
+    lr: float = 1e-3
+    """Adam learning rate (10x the paper's actor rate: this measures what the data allows,
+    not how fast the DDPG actor gets there)."""
+    holdout: float = 0.2
+    """Share of the buffer's episodes held out for validation."""
+    trunk: str | None = None
+    """Conv trunk of the fitted actor; None: the run's."""
+    eval_every: int = 500
+    """Updates between held-out evaluations."""
+    seed: int = 0
+    """Seed of the split, the initialisation and the minibatches."""
+    scene: str = "paper"
+    """Scene of the closing evaluation from its starts."""
+    out: str = "results/imitation"
+    """Where the JSON report and the fitted policy file go."""
+
+
+def split_slots(buffer: ReplayBuffer, holdout: float,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Valid buffer slots of the training and held-out episodes."""
+    slots = np.flatnonzero(buffer.valid)
+    episodes = np.unique(buffer.episode[slots])
+    if len(episodes) < 2:
+        raise ValueError(f"need at least 2 episodes to hold some out, the buffer has "
+                         f"{len(episodes)}")
+    n_held = min(max(1, round(holdout * len(episodes))), len(episodes) - 1)
+    held = rng.choice(episodes, size=n_held, replace=False)
+    is_held = np.isin(buffer.episode[slots], held)
+    return slots[~is_held], slots[is_held]
+
+
+def distill_loss(actor: Actor, obs: torch.Tensor, mpc_actions: torch.Tensor) -> torch.Tensor:
+    """l(mu(o), a_MPC) of eq. 7: MSE in action units normalised by the limits."""
+    mu, _ = actor(obs)
+    high = actor.action_high
+    return F.mse_loss(mu / high, mpc_actions / high)
+
+
+def heldout_loss(actor: Actor, buffer: ReplayBuffer, slots: np.ndarray,
+                 chunk: int = 256) -> float:
+    """Mean distillation loss over ``slots`` (no gradient)."""
+    total = 0.0
+    with torch.no_grad():
+        for i in range(0, len(slots), chunk):
+            s = slots[i:i + chunk]
+            loss = distill_loss(actor, torch.from_numpy(buffer.obs[s]),
+                                torch.from_numpy(buffer.mpc_actions[s]))
+            total += loss.item() * len(s)
+    return total / len(slots)
+
+
+def zero_action_loss(buffer: ReplayBuffer, slots: np.ndarray, high: np.ndarray) -> float:
+    """The loss of always answering 0 (the teacher's action variance, in the same units)."""
+    return float(np.mean((buffer.mpc_actions[slots] / high) ** 2))
+
+
+def _scores(results: dict[str, EpisodeResult]) -> dict[str, Any]:
+    keys = ("mean_reward", "visible_share", "radius_rmse_m", "collisions")
+    per_start = {st: {k: r.metrics[k] for k in keys} for st, r in results.items()}
+    return {"per_start": per_start,
+            "mean_reward": float(np.mean([m["mean_reward"] for m in per_start.values()]))}
+
+
+def evaluate(scene_name: str, controllers: dict[str, Any]) -> dict[str, Any]:
+    """Deterministic episodes of each controller from each of the scene's starts."""
+    scene = load_scene(scene_name)
+    env = OrbitEnv(scene)
+    try:
+        return {name: _scores({f"{s[0]:g},{s[1]:g}": run_episode(env, c, tuple(s))
+                               for s in scene.starts})
+                for name, c in controllers.items()}
+    finally:
+        env.close()
+
+
+def imitate(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
+    """Fit, validate, save and evaluate; returns (and writes) the report."""
+    run = Path(cfg.run)
+    run_actor, run_cfg, meta = load_policy(run / "last.safetensors")
+    policy_cfg = replace(run_cfg, trunk=cfg.trunk) if cfg.trunk else run_cfg
+    buffer = ReplayBuffer.load(run / "buffer.npz")
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    train, held = split_slots(buffer, cfg.holdout, rng)
+    actor = Actor(policy_cfg)
+    opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    high = np.asarray(policy_cfg.action_high, np.float32)
+    curve = [{"update": 0, "heldout_loss": heldout_loss(actor, buffer, held)}]
+    t0 = time.perf_counter()
+    for step in tqdm(range(1, cfg.updates + 1), disable=not progress, desc="imitate"):
+        s = rng.choice(train, size=cfg.batch_size)
+        loss = distill_loss(actor, torch.from_numpy(buffer.obs[s]),
+                            torch.from_numpy(buffer.mpc_actions[s]))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step % cfg.eval_every == 0 or step == cfg.updates:
+            curve.append({"update": step, "train_loss": loss.item(),
+                          "heldout_loss": heldout_loss(actor, buffer, held)})
+    fit_s = time.perf_counter() - t0
+    actor.eval()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_policy(out / "imitation.safetensors", actor, policy_cfg, meta["scene"],
+                {"imitation_of": str(run), "updates": cfg.updates, "lr": cfg.lr})
+    episodes = evaluate(cfg.scene, {
+        "mpc": MPCTeacher.for_scene(load_scene(cfg.scene)),
+        "run_policy": PolicyController(run_actor, run_cfg, meta),
+        "imitation": PolicyController(actor, policy_cfg)})
+    report = {
+        "config": asdict(cfg),
+        "data": {"transitions": len(train) + len(held), "train": len(train),
+                 "heldout": len(held), "run_training": meta.get("training", {})},
+        "zero_action_loss": zero_action_loss(buffer, held, high),
+        "run_policy_heldout_loss": heldout_loss(run_actor, buffer, held),  # it trained on them too
+        "final_heldout_loss": curve[-1]["heldout_loss"],
+        "curve": curve, "fit_s": fit_s, "eval": episodes,
+    }
+    (out / "imitation.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report

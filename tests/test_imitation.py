@@ -1,0 +1,57 @@
+"""``orbit imitate``: the episode split, and a fit of a real run's buffer end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+
+from orbit_policy.checkpoint import load_policy
+from orbit_policy.config import PolicyConfig
+from orbit_trainer.buffer import ReplayBuffer
+from orbit_trainer.config import DDPGConfig, TrainConfig
+from orbit_trainer.imitation import (
+    ImitationConfig,
+    heldout_loss,
+    imitate,
+    split_slots,
+    zero_action_loss,
+)
+from orbit_trainer.loop import Trainer
+
+
+def test_whole_episodes_are_held_out():
+    buffer = ReplayBuffer(100, obs_shape=(2, 2, 3))
+    frame = np.zeros((2, 2, 3), np.uint8)
+    for _ in range(10):
+        buffer.start_episode(frame)
+        for t in range(5):
+            buffer.add(np.zeros(3), np.zeros(3), 0.0, frame, False, t == 4)
+    train, held = split_slots(buffer, 0.3, np.random.default_rng(0))
+    assert len(np.unique(buffer.episode[held])) == 3
+    assert not set(buffer.episode[train]) & set(buffer.episode[held])
+    assert sorted([*train, *held]) == list(np.flatnonzero(buffer.valid))
+
+
+def test_imitation_of_a_run_fits_the_teacher_and_reports(short_scene, tmp_path):
+    torch.set_num_threads(1)
+    run = tmp_path / "run"
+    Trainer(TrainConfig(scene=str(short_scene), episodes=4, out=str(run), eval_every=4),
+            DDPGConfig(learning_starts=16, batch_size=8, buffer_size=500),
+            PolicyConfig()).train(progress=False)
+    out = tmp_path / "imitation"
+    cfg = ImitationConfig(run=str(run), updates=150, batch_size=16, holdout=0.25,
+                          eval_every=50, scene=str(short_scene), out=str(out))
+    report = imitate(cfg, progress=False)
+    assert json.loads((out / "imitation.json").read_text())["final_heldout_loss"] == (
+        report["final_heldout_loss"])
+    assert [c["update"] for c in report["curve"]] == [0, 50, 100, 150]
+    assert set(report["eval"]) == {"mpc", "run_policy", "imitation"}
+    actor, _, meta = load_policy(out / "imitation.safetensors")
+    assert meta["training"]["imitation_of"] == str(run)
+    # The fitted actor reproduces the teacher on the episodes it was fitted to.
+    buffer = ReplayBuffer.load(run / "buffer.npz")
+    train, _ = split_slots(buffer, cfg.holdout, np.random.default_rng(cfg.seed))
+    high = np.asarray(actor.cfg.action_high, np.float32)
+    assert heldout_loss(actor, buffer, train) < 0.5 * zero_action_loss(buffer, train, high)
