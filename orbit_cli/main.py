@@ -95,8 +95,10 @@ def cmd_imitate(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     cfg = ImitationConfig(run=args.run, updates=args.updates, batch_size=args.batch_size,
-                          lr=args.lr, holdout=args.holdout, trunk=args.trunk, seed=args.seed,
-                          scene=args.scene, out=args.out)
+                          episodes_per_batch=args.episodes_per_batch, lr=args.lr,
+                          holdout=args.holdout, trunk=args.trunk, recurrent=args.recurrent,
+                          eval_every=args.eval_every, seed=args.seed, scene=args.scene,
+                          out=args.out)
     report = imitate(cfg, progress=not args.no_progress)
     print(json.dumps({k: report[k] for k in ("zero_action_loss", "run_policy_heldout_loss",
                                              "final_heldout_loss")}
@@ -269,11 +271,17 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("run", help="training run directory (buffer.npz, last.safetensors)")
     im.add_argument("--updates", type=int, default=ImitationConfig.updates)
     im.add_argument("--batch-size", type=int, default=ImitationConfig.batch_size)
+    im.add_argument("--episodes-per-batch", type=int,
+                    default=ImitationConfig.episodes_per_batch, help="recurrent actors")
     im.add_argument("--lr", type=float, default=ImitationConfig.lr)
     im.add_argument("--holdout", type=float, default=ImitationConfig.holdout,
                     help="share of the episodes held out")
     im.add_argument("--trunk", choices=["small", "nature"], default=ImitationConfig.trunk,
                     help="default: the run's")
+    im.add_argument("--recurrent", choices=["none", "gru", "lstm"],
+                    default=ImitationConfig.recurrent, help="default: the run's")
+    im.add_argument("--eval-every", type=int, default=ImitationConfig.eval_every,
+                    help="updates between held-out evaluations")
     im.add_argument("--seed", type=int, default=ImitationConfig.seed)
     im.add_argument("--scene", default=ImitationConfig.scene)
     im.add_argument("--out", default=ImitationConfig.out)

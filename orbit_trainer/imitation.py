@@ -46,7 +46,9 @@ class ImitationConfig:
     updates: int = 4_000
     """Adam steps of the regression."""
     batch_size: int = 64
-    """Minibatch size (as the DDPG runs)."""
+    """Transitions per minibatch of a feed-forward actor (as the DDPG runs)."""
+    episodes_per_batch: int = 4
+    """Whole episodes per minibatch of a recurrent actor (run from a zero state, as flown)."""
     lr: float = 1e-3
     """Adam learning rate (10x the paper's actor rate: this measures what the data allows,
     not how fast the DDPG actor gets there)."""
@@ -54,6 +56,8 @@ class ImitationConfig:
     """Share of the buffer's episodes held out for validation."""
     trunk: str | None = None
     """Conv trunk of the fitted actor; None: the run's."""
+    recurrent: str | None = None
+    """Recurrent layer of the fitted actor ("none", "gru", "lstm"); None: the run's."""
     eval_every: int = 500
     """Updates between held-out evaluations."""
     seed: int = 0
@@ -78,24 +82,44 @@ def split_slots(buffer: ReplayBuffer, holdout: float,
     return slots[~is_held], slots[is_held]
 
 
-def distill_loss(actor: Actor, obs: torch.Tensor, mpc_actions: torch.Tensor) -> torch.Tensor:
-    """l(mu(o), a_MPC) of eq. 7: MSE in action units normalised by the limits."""
-    mu, _ = actor(obs)
+def sequences(buffer: ReplayBuffer, slots: np.ndarray, whole_episodes: bool) -> list[np.ndarray]:
+    """The units of ``slots`` a minibatch draws from: each transition on its own, or each
+    episode's transitions in the order they were stored."""
+    if not whole_episodes:
+        return [slots[i:i + 1] for i in range(len(slots))]
+    age = (slots - buffer.head) % len(buffer.obs)  # write order, also across the ring's end
+    ordered = slots[np.argsort(age, kind="stable")]
+    episode = buffer.episode[ordered]
+    cuts = np.flatnonzero(np.diff(episode)) + 1
+    return np.split(ordered, cuts)
+
+
+def distill_loss(actor: Actor, buffer: ReplayBuffer, units: list[np.ndarray]) -> torch.Tensor:
+    """l(mu(o), a_MPC) of eq. 7 (MSE in action units normalised by the limits) over the
+    steps of ``units``, each run as one sequence from a zero recurrent state."""
+    length = max(len(u) for u in units)
+    slots = np.stack([np.pad(u, (0, length - len(u)), mode="edge") for u in units])
+    mask = torch.from_numpy(np.arange(length)[None] < np.array([len(u) for u in units])[:, None])
+    mu, _ = actor(torch.from_numpy(buffer.obs[slots]))
     high = actor.action_high
-    return F.mse_loss(mu / high, mpc_actions / high)
+    err = F.mse_loss(mu / high, torch.from_numpy(buffer.mpc_actions[slots]) / high,
+                     reduction="none").mean(-1)
+    return err[mask].mean()
 
 
-def heldout_loss(actor: Actor, buffer: ReplayBuffer, slots: np.ndarray,
-                 chunk: int = 256) -> float:
-    """Mean distillation loss over ``slots`` (no gradient)."""
-    total = 0.0
+def heldout_loss(actor: Actor, buffer: ReplayBuffer, units: list[np.ndarray],
+                 chunk_steps: int = 512) -> float:
+    """Mean distillation loss per step over ``units`` (no gradient)."""
+    total, steps, batch = 0.0, 0, []
     with torch.no_grad():
-        for i in range(0, len(slots), chunk):
-            s = slots[i:i + chunk]
-            loss = distill_loss(actor, torch.from_numpy(buffer.obs[s]),
-                                torch.from_numpy(buffer.mpc_actions[s]))
-            total += loss.item() * len(s)
-    return total / len(slots)
+        for i, u in enumerate(units):
+            batch.append(u)
+            if sum(len(b) for b in batch) >= chunk_steps or i == len(units) - 1:
+                n = sum(len(b) for b in batch)
+                total += distill_loss(actor, buffer, batch).item() * n
+                steps += n
+                batch = []
+    return total / steps
 
 
 def zero_action_loss(buffer: ReplayBuffer, slots: np.ndarray, high: np.ndarray) -> float:
@@ -126,26 +150,29 @@ def imitate(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
     """Fit, validate, save and evaluate; returns (and writes) the report."""
     run = Path(cfg.run)
     run_actor, run_cfg, meta = load_policy(run / "last.safetensors")
-    policy_cfg = replace(run_cfg, trunk=cfg.trunk) if cfg.trunk else run_cfg
+    policy_cfg = replace(run_cfg, **{k: v for k, v in (("trunk", cfg.trunk),
+                                                       ("recurrent", cfg.recurrent)) if v})
+    whole = policy_cfg.recurrent != "none"
     buffer = ReplayBuffer.load(run / "buffer.npz")
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     train, held = split_slots(buffer, cfg.holdout, rng)
+    train_units, held_units = sequences(buffer, train, whole), sequences(buffer, held, whole)
+    per_batch = cfg.episodes_per_batch if whole else cfg.batch_size
     actor = Actor(policy_cfg)
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     high = np.asarray(policy_cfg.action_high, np.float32)
-    curve = [{"update": 0, "heldout_loss": heldout_loss(actor, buffer, held)}]
+    curve = [{"update": 0, "heldout_loss": heldout_loss(actor, buffer, held_units)}]
     t0 = time.perf_counter()
     for step in tqdm(range(1, cfg.updates + 1), disable=not progress, desc="imitate"):
-        s = rng.choice(train, size=cfg.batch_size)
-        loss = distill_loss(actor, torch.from_numpy(buffer.obs[s]),
-                            torch.from_numpy(buffer.mpc_actions[s]))
+        picks = rng.integers(len(train_units), size=per_batch)
+        loss = distill_loss(actor, buffer, [train_units[i] for i in picks])
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         if step % cfg.eval_every == 0 or step == cfg.updates:
             curve.append({"update": step, "train_loss": loss.item(),
-                          "heldout_loss": heldout_loss(actor, buffer, held)})
+                          "heldout_loss": heldout_loss(actor, buffer, held_units)})
     fit_s = time.perf_counter() - t0
     actor.eval()
     out = Path(cfg.out)
@@ -156,13 +183,14 @@ def imitate(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
         "mpc": MPCTeacher.for_scene(load_scene(cfg.scene)),
         "run_policy": PolicyController(run_actor, run_cfg, meta),
         "imitation": PolicyController(actor, policy_cfg)})
+    run_units = sequences(buffer, held, run_cfg.recurrent != "none")
     report = {
-        "config": asdict(cfg),
+        "config": asdict(cfg), "policy": policy_cfg.to_dict(),
         "data": {"transitions": len(train) + len(held), "train": len(train),
                  "heldout": len(held), "run_training": meta.get("training", {})},
         "zero_action_loss": zero_action_loss(buffer, held, high),
-        "run_policy_heldout_loss": heldout_loss(run_actor, buffer, held),  # it trained on them too
-        "final_heldout_loss": curve[-1]["heldout_loss"],
+        "run_policy_heldout_loss": heldout_loss(run_actor, buffer, run_units),  # it trained
+        "final_heldout_loss": curve[-1]["heldout_loss"],                         # on them too
         "curve": curve, "fit_s": fit_s, "eval": episodes,
     }
     (out / "imitation.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from orbit_policy.checkpoint import load_policy
@@ -15,6 +16,7 @@ from orbit_trainer.imitation import (
     ImitationConfig,
     heldout_loss,
     imitate,
+    sequences,
     split_slots,
     zero_action_loss,
 )
@@ -32,9 +34,26 @@ def test_whole_episodes_are_held_out():
     assert len(np.unique(buffer.episode[held])) == 3
     assert not set(buffer.episode[train]) & set(buffer.episode[held])
     assert sorted([*train, *held]) == list(np.flatnonzero(buffer.valid))
+    episodes = sequences(buffer, held, whole_episodes=True)
+    assert [len(e) for e in episodes] == [5, 5, 5]
+    assert all(len(set(buffer.episode[e])) == 1 and list(np.diff(e)) == [1] * 4
+               for e in episodes)
+    assert [len(u) for u in sequences(buffer, held, whole_episodes=False)] == [1] * 15
 
 
-def test_imitation_of_a_run_fits_the_teacher_and_reports(short_scene, tmp_path):
+def test_an_episode_across_the_rings_end_stays_in_order():
+    buffer = ReplayBuffer(9, obs_shape=(2, 2, 3))  # 10 slots: the third episode wraps
+    frame = np.zeros((2, 2, 3), np.uint8)
+    for _ in range(3):
+        buffer.start_episode(frame)
+        for t in range(3):
+            buffer.add(np.zeros(3), np.zeros(3), 0.0, frame, False, t == 2)
+    slots = np.flatnonzero(buffer.valid & (buffer.episode == 2))
+    assert [list(e) for e in sequences(buffer, slots, whole_episodes=True)] == [[8, 9, 0]]
+
+
+@pytest.mark.parametrize("recurrent", [None, "gru"])
+def test_imitation_of_a_run_fits_the_teacher_and_reports(short_scene, tmp_path, recurrent):
     torch.set_num_threads(1)
     run = tmp_path / "run"
     Trainer(TrainConfig(scene=str(short_scene), episodes=4, out=str(run), eval_every=4),
@@ -42,16 +61,19 @@ def test_imitation_of_a_run_fits_the_teacher_and_reports(short_scene, tmp_path):
             PolicyConfig()).train(progress=False)
     out = tmp_path / "imitation"
     cfg = ImitationConfig(run=str(run), updates=150, batch_size=16, holdout=0.25,
-                          eval_every=50, scene=str(short_scene), out=str(out))
+                          recurrent=recurrent, eval_every=50, scene=str(short_scene),
+                          out=str(out))
     report = imitate(cfg, progress=False)
     assert json.loads((out / "imitation.json").read_text())["final_heldout_loss"] == (
         report["final_heldout_loss"])
     assert [c["update"] for c in report["curve"]] == [0, 50, 100, 150]
     assert set(report["eval"]) == {"mpc", "run_policy", "imitation"}
-    actor, _, meta = load_policy(out / "imitation.safetensors")
+    actor, policy, meta = load_policy(out / "imitation.safetensors")
     assert meta["training"]["imitation_of"] == str(run)
+    assert policy.recurrent == (recurrent or "none")
     # The fitted actor reproduces the teacher on the episodes it was fitted to.
     buffer = ReplayBuffer.load(run / "buffer.npz")
     train, _ = split_slots(buffer, cfg.holdout, np.random.default_rng(cfg.seed))
     high = np.asarray(actor.cfg.action_high, np.float32)
-    assert heldout_loss(actor, buffer, train) < 0.5 * zero_action_loss(buffer, train, high)
+    units = sequences(buffer, train, whole_episodes=recurrent is not None)
+    assert heldout_loss(actor, buffer, units) < 0.5 * zero_action_loss(buffer, train, high)
