@@ -220,8 +220,9 @@ class ExperimentConfig:
     """Seeds of the distilled and baseline runs."""
     distilled_episodes: int = 200
     """Episode budget of MPC-distilled DDPG (the paper learns in about 200)."""
-    baseline_episodes: int = 500
-    """Episode budget of baseline DDPG (λ = 0)."""
+    baseline_episodes: int = 1000
+    """Episode budget of baseline DDPG (λ = 0): 5x the distilled one, as its episodes mostly
+    end in an early crash (the report gives both runs' environment steps)."""
     smooth_episodes: int = 200
     """Episode budget of the smooth + recurrent run (σ_smooth = 0.2, GRU), seed 0 only;
     0 skips it."""
