@@ -185,6 +185,7 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
             "wall_s": state[-1]["wall_s"] if state else None,
             "env_steps": state[-1]["env_steps"] if state else None,
             "updates": state[-1]["updates"] if state else None}
+        copy_logs(d, out / "logs" / spec.name / f"seed{spec.seed}")
         if not complete:
             continue  # a run cut short is in the curves and the run table, not the tables
         res = eval_controller(env, PolicyController.from_checkpoint(str(ckpt)))
@@ -235,6 +236,18 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "README.md").write_text(render_readme(cfg, result, starts))
     return result
+
+
+RUN_LOGS = ("config.json", "episodes.csv", "eval.csv")
+"""What the report keeps of each run directory (its checkpoints and buffer stay in --runs)."""
+
+
+def copy_logs(run: Path, dest: Path) -> None:
+    """Copy a run's configuration and CSV logs next to the report."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in RUN_LOGS:
+        if (run / name).exists():
+            shutil.copyfile(run / name, dest / name)
 
 
 def install_default_policy(cfg: ExperimentConfig, rows: list[dict[str, Any]]) -> dict | None:
@@ -313,7 +326,9 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
                   + (" of those that do not collide." if d["collision_free"] else
                      "; every seed collides from some start.")]
     lines += ["", "## Runs", "", "Only complete runs (episodes = budget) enter the tables; "
-              "a run cut short shows in the learning curves up to where it got.", "",
+              "a run cut short shows in the learning curves up to where it got. Each run's "
+              "configuration and CSV logs (every loss, reward term and evaluation) are in "
+              "[`logs/`](logs).", "",
               "| run | episodes / budget | env steps | updates | wall time |",
               "| --- | --- | --- | --- | --- |"]
     for name, r in result["runs"].items():

@@ -41,6 +41,10 @@ def test_a_tiny_experiment_writes_its_report_and_resumes_as_a_no_op(short_scene,
     assert DEFAULT_CHECKPOINT.read_bytes() == default_before
     assert json.loads((out / "results.json").read_text())["runs"] == result["runs"]
     assert all(r["complete"] for r in result["runs"].values())
+    for run in ("distilled/seed0", "baseline/seed0", "smooth/seed0"):
+        for name in ("config.json", "episodes.csv", "eval.csv"):
+            assert (out / "logs" / run / name).read_bytes() == (
+                tmp_path / "runs" / run / name).read_bytes()
     with (out / "eval.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert sorted({(r["controller"], r["start"]) for r in rows}) == [
