@@ -98,7 +98,7 @@ def learning_curves(cfg: ExperimentConfig, mpc_score: float, out: Path) -> dict[
     import matplotlib.pyplot as plt
 
     runs = Path(cfg.runs)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
     curves: dict[str, Any] = {}
     for name, color in (("distilled", "tab:orange"), ("baseline", "tab:blue")):
         per_seed_eval, per_seed_train = [], []
@@ -106,10 +106,15 @@ def learning_curves(cfg: ExperimentConfig, mpc_score: float, out: Path) -> dict[
             d = runs / name / f"seed{s}"
             ev = read_csv(d / "eval.csv")
             by_ep: dict[float, list[float]] = {}
+            steps: dict[float, float] = {}
             for r in ev:
                 by_ep.setdefault(r["episode"], []).append(r["mean_reward"])
+                steps[r["episode"]] = r["env_steps"]
             if by_ep:
                 per_seed_eval.append({e: float(np.mean(v)) for e, v in by_ep.items()})
+                axes[1].plot([steps[e] for e in by_ep], list(per_seed_eval[-1].values()),
+                             color=color, lw=0.8, alpha=0.7,
+                             label=name if len(per_seed_eval) == 1 else None)
             tr = read_csv(d / "episodes.csv")
             if tr:
                 per_seed_train.append(np.array([r["mean_reward"] for r in tr]))
@@ -132,16 +137,17 @@ def learning_curves(cfg: ExperimentConfig, mpc_score: float, out: Path) -> dict[
             cols = [[s[i] for s in sm if i < len(s)] for i in range(n)]
             mean = np.array([np.mean(c) for c in cols])
             std = np.array([np.std(c) for c in cols])
-            axes[1].plot(x, mean, color=color, label=name)
-            axes[1].fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
-    for ax in axes:
+            axes[2].plot(x, mean, color=color, label=name)
+            axes[2].fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
+    for ax, xlabel in zip(axes, ("episode", "environment steps", "episode"), strict=True):
         ax.axhline(mpc_score, color="tab:green", ls="--", label="MPC teacher")
-        ax.set_xlabel("episode")
+        ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     axes[0].set_ylabel("mean per-step reward (no smoothness)")
-    axes[0].set_title("deterministic eval from [0, 0] and [0, 20]")
-    axes[1].set_title("training episodes (random starts, OU noise; 10-ep mean)")
+    axes[0].set_title("deterministic eval from [0, 0] and [0, 20]; mean ± std")
+    axes[1].set_title("the same evals against environment steps, per seed")
+    axes[2].set_title("training episodes (random starts, OU noise; 10-ep mean)")
     fig.tight_layout()
     fig.savefig(out / "learning_curves.png", dpi=110)
     plt.close(fig)
