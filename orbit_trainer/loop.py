@@ -93,7 +93,7 @@ def open_run(cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig) -> dict[s
 
     The configs are compared as dataclasses, so a run written before a field existed
     matches when the field's default is what it ran with (new fields default to the old
-    behaviour)."""
+    behaviour); the episode budget may grow and the directory may have been moved."""
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     conf = out / "config.json"
@@ -101,7 +101,7 @@ def open_run(cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig) -> dict[s
     if conf.exists():
         theirs = json.loads(conf.read_text())
         same = (dataclasses.replace(TrainConfig.from_dict(theirs["train"]),
-                                    episodes=cfg.episodes) == cfg
+                                    episodes=cfg.episodes, out=cfg.out) == cfg
                 and DDPGConfig.from_dict(theirs["ddpg"]) == ddpg
                 and PolicyConfig.from_dict(theirs["policy"]) == policy)
         if not same:

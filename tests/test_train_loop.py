@@ -63,3 +63,14 @@ def test_a_run_directory_of_another_configuration_is_refused(short_scene, tmp_pa
                     DDPGConfig(distill_lambda=0.0), PolicyConfig())
     with pytest.raises(ValueError, match="another configuration"):
         other.prepare()
+
+
+def test_a_moved_run_directory_resumes_with_a_larger_budget(short_scene, tmp_path):
+    first = make(short_scene, tmp_path / "run", episodes=2)
+    first.train(progress=False)
+    (tmp_path / "run").rename(tmp_path / "moved")
+    moved = make(short_scene, tmp_path / "moved", episodes=3)
+    assert moved.prepare()
+    assert (moved.episode, moved.agent.num_updates) == (2, first.agent.num_updates)
+    moved.train(progress=False)
+    assert [r["episode"] for r in rows(tmp_path / "moved" / "episodes.csv")] == ["1", "2", "3"]
