@@ -26,7 +26,11 @@ and the topics stay readable in ``rqt_runtime_monitor`` and Foxglove.
 The one exception is ``/cmd_vel``: it is a plain ``geometry_msgs/Twist`` (what every ROS
 driver and teleop tool speaks) and so has no stamp. The sim applies the latest command; in
 lockstep mode it publishes step ``k`` and waits for the command of step ``k`` before stepping,
-so the command is attributed to the last published step.
+so the command is attributed to the last published step. What the sim executed is also
+recorded with a stamp: the step info of step ``k + 1`` carries the command applied in step
+``k`` (keys ``action_x``, ``action_y``, ``action_z``, base_link m/s; a hover when a realtime
+command was stale), so a recording joins the executed action to its step exactly, whatever
+order a recorder received the topics in.
 
 Episode offsets are chosen by the sim so that stamps never repeat within one run (e.g. the
 next episode starts one step after the previous one ended), which keeps stamps unique keys in
@@ -74,6 +78,8 @@ REWARD_STATUS = "orbit/reward"
 STEP_INFO_STATUS = "orbit/step_info"
 REWARD_TERMS = ("total", "orbit", "altitude", "obstacle", "occlusion", "smoothness")
 STEP_INFO_REQUIRED = ("step", "episode")
+STEP_INFO_ACTION = ("action_x", "action_y", "action_z")
+"""Step-info keys of the command executed in the previous step (absent at step 0)."""
 
 SENSOR_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -218,6 +224,7 @@ __all__ = [
     "SCAN_BEAMS",
     "SENSOR_QOS",
     "SPHERES_NS",
+    "STEP_INFO_ACTION",
     "STEP_INFO_REQUIRED",
     "STEP_INFO_STATUS",
     "STEP_NS",

@@ -52,6 +52,7 @@ from geometry_msgs.msg import Twist
 from std_srvs.srv import Trigger
 
 from orbit_msgs_py import codecs
+from orbit_msgs_py.contract import STEP_INFO_ACTION
 from orbit_msgs_py.runtime import (
     ACK_TIMEOUT_S,
     NodeStartError,
@@ -296,7 +297,7 @@ class SimNode(OrbitNode):
         self.prev_step_t = t1
         self.metrics.add(info)
         self.total_steps += 1
-        self.publish(self.encode(obs, info, reward, terminated, truncated))
+        self.publish(self.encode(obs, info, reward, terminated, truncated, action))
         self.step_times.append((1e3 * (t1 - t0), 1e3 * (time.perf_counter() - t1)))
         if terminated or truncated:
             self.episode_over = True
@@ -335,8 +336,9 @@ class SimNode(OrbitNode):
     # --- messages -----------------------------------------------------------------------------
 
     def encode(self, obs: np.ndarray, info: dict[str, Any], reward: float | None,
-               terminated: bool, truncated: bool) -> Step:
-        """Stamp and messages of one step as (role, encoder), in publish order (image last)."""
+               terminated: bool, truncated: bool, action: np.ndarray | None = None) -> Step:
+        """Stamp and messages of one step as (role, encoder), in publish order (image last);
+        ``action`` is the command executed to reach it (None at step 0)."""
         st = info["state"]
         ns = self.offset_ns + st["step"] * self.step_ns
         target = st["target"]
@@ -351,6 +353,8 @@ class SimNode(OrbitNode):
             "action_clamped": info["action_clamped"], "clearance": info["clearance"],
             "radial_error": info["radial_error"], "s_measured": info["s_measured"],
             "s_actual": info["s_actual"], "t": st["t"]}
+        if action is not None:
+            step_info.update(zip(STEP_INFO_ACTION, map(float, action), strict=True))
         msgs = [
             ("clock", lambda: codecs.encode_clock(ns)),
             ("obstacles", lambda: codecs.encode_obstacles(boxes, st["spheres"], ns)),

@@ -4,7 +4,8 @@ Step k of an episode is stamped ``t_k`` (integer ns, ``t_{k+1} = t_k + step_ns``
 ``orbit_msgs_py.contract``). Its pieces are the observation o_k (the image), the step info
 (episode, step index k, terminated, truncated), the reward r_k of the transition that led to
 it (from step 1 on), the teacher's a_MPC for o_k and the executed action a_k (the command
-answering step k). The transition of step k is
+answering step k; the sim's record of it in the step info of step k + 1, when present,
+replaces a command attributed by arrival order). The transition of step k is
 
     (o_k, a_k, a_MPC_k, r_{k+1}, o_{k+1}, terminated_{k+1}, truncated_{k+1})
 
@@ -30,6 +31,7 @@ episode with its o_k.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -37,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from orbit_msgs_py.contract import STEP_INFO_ACTION
 from orbit_trainer.buffer import ReplayBuffer
 
 MAX_LAG_STEPS = 8
@@ -52,6 +55,8 @@ class StepInfo:
     step: int
     terminated: bool = False
     truncated: bool = False
+    action: tuple[float, float, float] | None = None
+    """The command the sim executed in the previous step, when the info records it."""
 
     @property
     def final(self) -> bool:
@@ -68,7 +73,13 @@ class StepInfo:
         for key, value in flags.items():
             if not isinstance(value, bool):
                 raise ValueError(f"step info {key} = {value!r} is not a boolean")
-        return cls(int(info["episode"]), int(info["step"]), **flags)
+        action = None
+        if any(k in info for k in STEP_INFO_ACTION):
+            values = [info.get(k) for k in STEP_INFO_ACTION]
+            if not all(isinstance(v, float) and math.isfinite(v) for v in values):
+                raise ValueError(f"step info action {values} is not three finite floats")
+            action = (values[0], values[1], values[2])
+        return cls(int(info["episode"]), int(info["step"]), **flags, action=action)
 
 
 @dataclass
@@ -143,7 +154,18 @@ class TransitionAssembler:
                             ("mpc_action", mpc_action), ("action", action)):
             if value is not None and getattr(parts, name) is None:
                 setattr(parts, name, value)
+        if info is not None and info.action is not None and info.step > 0:
+            self._executed(ns - self.step_ns, np.asarray(info.action, dtype=np.float32))
         return parts
+
+    def _executed(self, ns: int, action: np.ndarray) -> None:
+        """The sim's record of the command it executed in step ``ns``: it replaces any action
+        attributed to that step by arrival order."""
+        if ns > self._resolved:
+            prev = self._steps.get(ns)
+            if prev is None:
+                prev = self._steps[ns] = StepParts(ns)
+            prev.action = action
 
     def drain(self, final: bool = False) -> list[Transition]:
         """Resolve pending steps oldest first: the completed transitions, in stamp order.

@@ -183,7 +183,8 @@ class TrainConfig:
     """Store the replay buffer with each checkpoint, for an exact resume."""
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "eval_every", "checkpoint_every", "torch_threads"):
+        integer("episodes", self.episodes, 0)  # 0: only what --from-bag pre-fills
+        for name in ("eval_every", "checkpoint_every", "torch_threads"):
             integer(name, getattr(self, name), 1)
 
     @classmethod

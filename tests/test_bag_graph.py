@@ -29,7 +29,7 @@ from orbit_cli.launch import (
 )
 from orbit_msgs_py import codecs
 from orbit_msgs_py.bag import BagReader, BagWriter
-from orbit_msgs_py.contract import STEP_NS, TOPICS, step_stamp_ns
+from orbit_msgs_py.contract import STEP_INFO_ACTION, STEP_NS, TOPICS, step_stamp_ns
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.from_bag import prefill
 
@@ -125,21 +125,19 @@ def test_record_teacher_run_matches_the_sim_and_round_trips(tmp_path: Path, proc
     assert report["dropped"] == {"no next info": 1,  # the cut-short last step
                                  **({} if last_image else {"no next image": 1})}
     ns = [step_stamp_ns(k) for k in stamps]
-    cmd_of = {}  # the first command after each step's image, as the sim takes it
-    with BagReader(bag) as reader:
-        newest = -1
-        for m in reader.messages(topics=["/orbit/step_info", "/camera/image_raw", "/cmd_vel"],
-                                 log_time_order=False):
-            if m.topic == "/cmd_vel":
-                cmd_of.setdefault(newest, codecs.decode_twist(m.message))
-            else:
-                newest = max(newest, m.publish_time_ns)
+    # The command executed in step k, as the sim recorded it in the info of step k + 1; in
+    # lockstep it executes each /cmd_vel it receives, in order.
+    executed = {ns[k - 1]: [info[key] for key in STEP_INFO_ACTION]
+                for k, info in enumerate(infos) if k > 0}
+    assert "action_x" not in infos[0]
+    commands = [codecs.decode_twist(m.message) for m in msgs["/cmd_vel"]]
+    np.testing.assert_array_equal([executed[t] for t in ns[:n - 1]], commands[:n - 1])
     teacher = {m.publish_time_ns: codecs.decode_twist_stamped(m.message)
                for m in msgs["/teacher/cmd_vel"]}
     for k in range(stored):
         if ns[k] in images:
             np.testing.assert_array_equal(buffer.obs[k], codecs.decode_image(images[ns[k]]))
-        np.testing.assert_allclose(buffer.actions[k], cmd_of[ns[k]], rtol=1e-6)
+        np.testing.assert_allclose(buffer.actions[k], executed[ns[k]], rtol=1e-6)
         np.testing.assert_allclose(buffer.mpc_actions[k], teacher[ns[k]], rtol=1e-6)
     np.testing.assert_allclose(buffer.rewards[:stored], rewards[:stored], rtol=1e-6)
     assert not (buffer.terminated[:n].any() or buffer.truncated[:n].any())  # cut short

@@ -195,7 +195,7 @@ def test_ddpg_config_validation() -> None:
                          ("grad_clip", 0.0), ("learning_starts", -1), ("q_filter", 1)]:
         with pytest.raises(ValueError, match=field):
             DDPGConfig(**{field: value})
-    for field, value in [("episodes", 0), ("eval_every", 0), ("checkpoint_every", 1.5),
+    for field, value in [("episodes", -1), ("eval_every", 0), ("checkpoint_every", 1.5),
                          ("torch_threads", True)]:
         with pytest.raises(ValueError, match=field):
             TrainConfig(**{field: value})

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import signal
@@ -123,6 +124,33 @@ def test_episode_boundaries_keep_terminated_and_truncated_apart() -> None:
     assert buf.episode[:9].tolist() == [0, 0, 0, 0, 1, 1, 2, 2, 2]
     assert buf.rewards[:8].tolist() == [1.5, 2.5, 3.5, 0.0, 5.5, 0.0, 7.5, 8.5]
     assert buf.obs[:9, 0, 0, 0].tolist() == list(range(9))
+
+
+def test_the_sims_record_of_the_executed_command_decides_the_action() -> None:
+    pieces = run_pieces([(5, "truncated"), (3, "terminated")])
+    ordered, _ = assemble(pieces)
+    recorded: list[Piece] = []
+    for ns, piece in pieces:
+        info = piece.get("info")
+        if "action" in piece:  # a wrong command (even steps) or none (odd), by arrival order
+            if (ns // T) % 2 == 0:
+                recorded.append((ns, {"action": np.zeros(3, np.float32)}))
+        elif info is not None and info.step > 0:
+            executed = (1.0, 0.0, float(ns // T - 1))  # what run_pieces sent in step k - 1
+            recorded.append((ns, {"info": dataclasses.replace(info, action=executed)}))
+        else:
+            recorded.append((ns, piece))
+    again, asm = assemble(recorded)
+    assert [key(t) for t in again] == [key(t) for t in ordered] and not asm.dropped
+
+
+def test_a_step_info_action_must_be_three_finite_floats() -> None:
+    info = {"episode": 0, "step": 3, "action_x": 1.0, "action_y": -0.5, "action_z": 0.0}
+    assert StepInfo.from_dict(info).action == (1.0, -0.5, 0.0)
+    for bad in ({"action_z": None}, {"action_y": 1}, {"action_x": math.nan}):
+        with pytest.raises(ValueError, match="action"):
+            StepInfo.from_dict({**info, **bad})
+    assert StepInfo.from_dict({"episode": 0, "step": 0}).action is None
 
 
 def test_stale_and_late_pieces_are_dropped_and_counted() -> None:
