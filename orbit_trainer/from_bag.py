@@ -79,9 +79,12 @@ def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder
     """The replay transitions of recorded runs, joined by stamp.
 
     Image, step info, reward and ``/teacher/cmd_vel`` carry the stamp of their step;
-    ``/cmd_vel`` has none and, as in the sim, is the action of the newest step whose step
-    info or image was received before it (both are published after everything a responder
-    acts on, and the next step's only after the sim took the command). Each bag is assembled
+    the action of step k is the sim's record of the command it executed, in the step info
+    of step k + 1. Bags without that record fall back to ``/cmd_vel``, which has no stamp
+    and, as in the sim, is the action of the newest step whose step info or image was
+    received before it (both are published after everything a responder acts on, and the
+    next step's only after the sim took the command); a recorder under load may receive
+    topics out of order, and such a step is dropped for lack of an action. Each bag is assembled
     on its own (stamps restart per run). A malformed message is dropped and counted. Returns
     the transitions and the counts of dropped steps and malformed messages by reason; a bag
     that cannot be read raises :class:`BagError`.
