@@ -1,9 +1,10 @@
 """Print the trials' evaluation tables (mean score over the two paper starts, by episode).
 
 Run from the repository root: ``python results/trials/table.py``. Compares the committed
-experiment's distilled runs (``results/paper/logs/distilled/seed*``: updates from step 250,
-Q normalisation) with the ``orbit train`` defaults (``results/trials/default_seed*``: updates
-from step 1000, no normalisation) and the single Q-normalisation trial (``norm``).
+experiment's distilled runs of seeds 0-2 (``results/paper/logs/distilled/seed*``: updates
+from step 250, Q normalisation) with the ``orbit train`` defaults on the same seeds
+(``results/trials/default_seed*``: updates from step 1000, no normalisation) and the single
+Q-normalisation trial (``norm``, seed 0).
 """
 
 from __future__ import annotations
@@ -14,9 +15,11 @@ from pathlib import Path
 
 HERE = Path(__file__).parent
 PAPER_LOGS = HERE.parent / "paper" / "logs" / "distilled"
+SEEDS = (0, 1, 2)
+"""The seeds both configurations were run with."""
 CONFIGS = {
-    "experiment (start 250, normalise-q)": sorted(PAPER_LOGS.glob("seed*/eval.csv")),
-    "defaults (start 1000)": sorted(HERE.glob("default_seed*/eval.csv")),
+    "experiment (start 250, normalise-q)": [PAPER_LOGS / f"seed{s}" / "eval.csv" for s in SEEDS],
+    "defaults (start 1000)": [HERE / f"default_seed{s}" / "eval.csv" for s in SEEDS],
     "normalise-q, start 1000": [HERE / "norm" / "eval.csv"],
 }
 
