@@ -91,7 +91,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_imitate(args: argparse.Namespace) -> int:
     import torch
 
-    from orbit_trainer.imitation import ImitationConfig, imitate
+    from orbit_trainer.imitation import ImitationConfig, imitate, probe
 
     torch.set_num_threads(1)
     cfg = ImitationConfig(run=args.run, updates=args.updates, batch_size=args.batch_size,
@@ -99,6 +99,11 @@ def cmd_imitate(args: argparse.Namespace) -> int:
                           holdout=args.holdout, trunk=args.trunk, recurrent=args.recurrent,
                           eval_every=args.eval_every, seed=args.seed, scene=args.scene,
                           out=args.out)
+    if args.probe:
+        report = probe(cfg, progress=not args.no_progress)
+        print(json.dumps({"zero_action_loss": report["zero_action_loss"]}
+                         | {k: v["best_heldout_loss"] for k, v in report["inputs"].items()}))
+        return 0
     report = imitate(cfg, progress=not args.no_progress)
     print(json.dumps({k: report[k] for k in ("zero_action_loss", "run_policy_heldout_loss",
                                              "final_heldout_loss")}
@@ -285,6 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--seed", type=int, default=ImitationConfig.seed)
     im.add_argument("--scene", default=ImitationConfig.scene)
     im.add_argument("--out", default=ImitationConfig.out)
+    im.add_argument("--probe", action="store_true",
+                    help="instead: fit heads on the run actor's frozen image features, with "
+                    "and without the previous action and the step index (probe.json)")
     im.add_argument("--no-progress", action="store_true")
     im.set_defaults(func=cmd_imitate)
 

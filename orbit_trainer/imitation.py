@@ -195,3 +195,76 @@ def imitate(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
     }
     (out / "imitation.json").write_text(json.dumps(report, indent=2) + "\n")
     return report
+
+
+PROBE_INPUTS = ("image", "image + previous action", "image + step", "image + both")
+"""What the probe heads see: the run actor's image features, optionally with the action
+executed in the previous step (the teacher's a_{k-1} of eq. 6) and the step index k (the
+phase of q_d(t) of eqs. 8-9 follows from it and the start)."""
+
+
+def probe_inputs(actor: Actor, buffer: ReplayBuffer, slots: np.ndarray,
+                 ) -> dict[str, torch.Tensor]:
+    """Per transition of ``slots`` (whole episodes): frozen image features, the previous
+    executed action and the step index, both scaled to about [-1, 1], and the target a_MPC."""
+    high = actor.action_high.numpy()
+    feats, prev, step, target = [], [], [], []
+    with torch.no_grad():
+        for ep in sequences(buffer, slots, whole_episodes=True):
+            feats.append(actor.encoder(torch.from_numpy(buffer.obs[ep])))
+            actions = buffer.actions[ep] / high
+            prev.append(np.vstack([np.zeros((1, 3), np.float32), actions[:-1]]))
+            step.append(np.arange(len(ep), dtype=np.float32)[:, None] / 100.0)
+            target.append(buffer.mpc_actions[ep] / high)
+    return {"features": torch.cat(feats), "previous_action": torch.from_numpy(np.vstack(prev)),
+            "step": torch.from_numpy(np.vstack(step)),
+            "target": torch.from_numpy(np.vstack(target)).float()}
+
+
+def _probe_x(data: dict[str, torch.Tensor], inputs: str) -> torch.Tensor:
+    parts = [data["features"]]
+    if inputs in ("image + previous action", "image + both"):
+        parts.append(data["previous_action"])
+    if inputs in ("image + step", "image + both"):
+        parts.append(data["step"])
+    return torch.cat(parts, dim=1)
+
+
+def probe(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
+    """Which missing input would let an actor imitate the teacher: a fresh head (the actor's
+    MLP shape, tanh-bounded) per entry of :data:`PROBE_INPUTS`, fitted on the frozen image
+    features of the run's actor; held-out losses by input, as the imitation report's."""
+    run = Path(cfg.run)
+    actor, _, _ = load_policy(run / "last.safetensors")
+    buffer = ReplayBuffer.load(run / "buffer.npz")
+    rng = np.random.default_rng(cfg.seed)
+    train, held = split_slots(buffer, cfg.holdout, rng)
+    data = {"train": probe_inputs(actor, buffer, train), "held": probe_inputs(actor, buffer, held)}
+    results = {}
+    for inputs in tqdm(PROBE_INPUTS, disable=not progress, desc="probe"):
+        torch.manual_seed(cfg.seed)
+        x_train, x_held = _probe_x(data["train"], inputs), _probe_x(data["held"], inputs)
+        head = torch.nn.Sequential(torch.nn.Linear(x_train.shape[1], actor.cfg.hidden),
+                                   torch.nn.ReLU(), torch.nn.Linear(actor.cfg.hidden, 3),
+                                   torch.nn.Tanh())
+        opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)
+        curve = []
+        for step in range(1, cfg.updates + 1):
+            i = torch.from_numpy(rng.integers(len(x_train), size=cfg.batch_size))
+            loss = F.mse_loss(head(x_train[i]), data["train"]["target"][i])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            if step % cfg.eval_every == 0 or step == cfg.updates:
+                with torch.no_grad():
+                    held_loss = F.mse_loss(head(x_held), data["held"]["target"]).item()
+                curve.append({"update": step, "heldout_loss": held_loss})
+        results[inputs] = {"best_heldout_loss": min(c["heldout_loss"] for c in curve),
+                           "final_heldout_loss": curve[-1]["heldout_loss"], "curve": curve}
+    report = {"config": asdict(cfg), "zero_action_loss": float(
+        (data["held"]["target"] ** 2).mean()), "heldout": len(held), "train": len(train),
+              "inputs": results}
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "probe.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report

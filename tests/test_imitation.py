@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,14 +14,31 @@ from orbit_policy.config import PolicyConfig
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import DDPGConfig, TrainConfig
 from orbit_trainer.imitation import (
+    PROBE_INPUTS,
     ImitationConfig,
     heldout_loss,
     imitate,
+    probe,
+    probe_inputs,
     sequences,
     split_slots,
     zero_action_loss,
 )
 from orbit_trainer.loop import Trainer
+from tests.conftest import short_scene_file
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished 4-episode training run in 12-step episodes (buffer and checkpoint)."""
+    torch.set_num_threads(1)
+    tmp = tmp_path_factory.mktemp("tiny_run")
+    run = tmp / "run"
+    Trainer(TrainConfig(scene=str(short_scene_file(tmp, 12)), episodes=4, out=str(run),
+                        eval_every=4),
+            DDPGConfig(learning_starts=16, batch_size=8, buffer_size=500),
+            PolicyConfig()).train(progress=False)
+    return run
 
 
 def test_whole_episodes_are_held_out():
@@ -53,12 +71,9 @@ def test_an_episode_across_the_rings_end_stays_in_order():
 
 
 @pytest.mark.parametrize("recurrent", [None, "gru"])
-def test_imitation_of_a_run_fits_the_teacher_and_reports(short_scene, tmp_path, recurrent):
-    torch.set_num_threads(1)
-    run = tmp_path / "run"
-    Trainer(TrainConfig(scene=str(short_scene), episodes=4, out=str(run), eval_every=4),
-            DDPGConfig(learning_starts=16, batch_size=8, buffer_size=500),
-            PolicyConfig()).train(progress=False)
+def test_imitation_of_a_run_fits_the_teacher_and_reports(tiny_run, short_scene, tmp_path,
+                                                         recurrent):
+    run = tiny_run
     out = tmp_path / "imitation"
     cfg = ImitationConfig(run=str(run), updates=150, batch_size=16, holdout=0.25,
                           recurrent=recurrent, eval_every=50, scene=str(short_scene),
@@ -77,3 +92,23 @@ def test_imitation_of_a_run_fits_the_teacher_and_reports(short_scene, tmp_path, 
     high = np.asarray(actor.cfg.action_high, np.float32)
     units = sequences(buffer, train, whole_episodes=recurrent is not None)
     assert heldout_loss(actor, buffer, units) < 0.5 * zero_action_loss(buffer, train, high)
+
+
+def test_the_probe_sees_the_previous_action_and_the_step(tiny_run, tmp_path):
+    run = tiny_run
+    actor, _, _ = load_policy(run / "last.safetensors")
+    buffer = ReplayBuffer.load(run / "buffer.npz")
+    slots = np.flatnonzero(buffer.valid)
+    data = probe_inputs(actor, buffer, slots)
+    episodes = sequences(buffer, slots, whole_episodes=True)
+    first, second = episodes[0][0], episodes[0][1]
+    high = actor.action_high.numpy()
+    assert data["previous_action"][0].tolist() == [0.0, 0.0, 0.0]
+    np.testing.assert_allclose(data["previous_action"][1], buffer.actions[first] / high)
+    assert data["step"][:3, 0].tolist() == pytest.approx([0.0, 0.01, 0.02])
+    np.testing.assert_allclose(data["target"][1], buffer.mpc_actions[second] / high)
+    report = probe(ImitationConfig(run=str(run), updates=40, batch_size=16, eval_every=20,
+                                   out=str(tmp_path / "probe")), progress=False)
+    assert list(report["inputs"]) == list(PROBE_INPUTS)
+    assert json.loads((tmp_path / "probe" / "probe.json").read_text())["inputs"].keys() == (
+        report["inputs"].keys())

@@ -1,4 +1,4 @@
-"""Print the imitation table from the reports of ``orbit imitate`` kept here.
+"""Print the imitation tables from the reports of ``orbit imitate`` (and ``--probe``) kept here.
 
 Run from the repository root: ``python results/imitation/table.py``.
 """
@@ -27,6 +27,16 @@ def main() -> None:
               f"{r['fit_s'] / 60:.1f} min | {ev['imitation']['mean_reward']:.2f} / "
               f"{ev['run_policy']['mean_reward']:.2f} / {ev['mpc']['mean_reward']:.2f} | "
               f"{collides} of {len(ev['imitation']['per_start'])} starts |")
+
+    probe = HERE / "probe" / "probe.json"
+    if probe.exists():
+        r = json.loads(probe.read_text())
+        print(f"\nProbe heads on the frozen image features (zero-action loss "
+              f"{r['zero_action_loss']:.3f}):\n")
+        print("| inputs | best held-out loss | final |")
+        print("| --- | --- | --- |")
+        for inputs, v in r["inputs"].items():
+            print(f"| {inputs} | {v['best_heldout_loss']:.3f} | {v['final_heldout_loss']:.3f} |")
 
 
 if __name__ == "__main__":
