@@ -8,9 +8,8 @@ beside the run's own policy and the MPC.
 
 If this regression cannot get its held-out loss far below what the DDPG run's distillation
 loss settles at, then the image does not carry what the teacher acts on (the MPC sees the
-state, including the phase of the time-parameterised reference q_d(t), and its previous
-action), and no amount of distillation closes the gap; if it can, the gap comes from the
-DDPG run's budget.
+full state), and no amount of distillation closes the gap; if it can, the gap comes from the
+DDPG run's budget. ``--probe`` (:func:`probe`) asks which extra input would help.
 """
 
 from __future__ import annotations
@@ -31,9 +30,10 @@ from orbit_policy.checkpoint import load_policy, save_policy
 from orbit_policy.controller import PolicyController
 from orbit_policy.nets import Actor
 from orbit_sim.env import OrbitEnv
-from orbit_sim.rollout import EpisodeResult, run_episode
+from orbit_sim.rollout import EpisodeResult
 from orbit_sim.scene import load_scene
 from orbit_trainer.buffer import ReplayBuffer
+from orbit_trainer.experiment import eval_controller
 
 
 @dataclass(frozen=True)
@@ -123,7 +123,7 @@ def heldout_loss(actor: Actor, buffer: ReplayBuffer, units: list[np.ndarray],
 
 
 def zero_action_loss(buffer: ReplayBuffer, slots: np.ndarray, high: np.ndarray) -> float:
-    """The loss of always answering 0 (the teacher's action variance, in the same units)."""
+    """The loss of always answering 0 (the mean square of the teacher's normalised action)."""
     return float(np.mean((buffer.mpc_actions[slots] / high) ** 2))
 
 
@@ -136,12 +136,9 @@ def _scores(results: dict[str, EpisodeResult]) -> dict[str, Any]:
 
 def evaluate(scene_name: str, controllers: dict[str, Any]) -> dict[str, Any]:
     """Deterministic episodes of each controller from each of the scene's starts."""
-    scene = load_scene(scene_name)
-    env = OrbitEnv(scene)
+    env = OrbitEnv(load_scene(scene_name))
     try:
-        return {name: _scores({f"{s[0]:g},{s[1]:g}": run_episode(env, c, tuple(s))
-                               for s in scene.starts})
-                for name, c in controllers.items()}
+        return {name: _scores(eval_controller(env, c)) for name, c in controllers.items()}
     finally:
         env.close()
 
