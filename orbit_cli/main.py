@@ -167,11 +167,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         run.update(run_bench(what, args.scene, args.steps if args.what != "all" else None))
         run["bench_wall_s"] = time.perf_counter() - t0
         results[what] = run
-        print(f"{what}: {json.dumps(run)}", flush=True)
+        if args.what == "all":
+            print(f"{what}: {json.dumps(run)}", flush=True)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
-    print(json.dumps(results))
+    print(json.dumps(results if args.what == "all" else results[args.what]))
     return 0
 
 

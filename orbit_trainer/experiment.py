@@ -190,7 +190,8 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
             "episodes": done, "budget": spec.episodes, "complete": complete,
             "wall_s": state[-1]["wall_s"] if state else None,
             "env_steps": state[-1]["env_steps"] if state else None,
-            "updates": state[-1]["updates"] if state else None}
+            "updates": state[-1]["updates"] if state else None,
+            "config": run_settings(d / "config.json")}
         copy_logs(d, out / "logs" / spec.name / f"seed{spec.seed}")
         if not complete:
             continue  # a run cut short is in the curves and the run table, not the tables
@@ -220,7 +221,10 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
                 if any(r[k] is not None for r in sel) else None for k in keys}
             summary[ctrl][st]["n"] = len(sel)
     mpc_score = float(np.mean([summary["mpc"][st]["mean_reward"][0] for st in starts]))
-    default = install_default_policy(cfg, rows) if cfg.install_default else None
+    distilled_done = all(run_info.get(f"distilled/seed{s}", {}).get("complete")
+                         for s in cfg.seeds)
+    default = (install_default_policy(cfg, rows) if cfg.install_default and distilled_done
+               else None)
     curves = learning_curves(cfg, mpc_score, out)
 
     for name, label in (("distilled", "MPC-distilled DDPG"), ("smooth",
@@ -242,6 +246,19 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "README.md").write_text(render_readme(cfg, result, starts))
     return result
+
+
+def run_settings(path: Path) -> str:
+    """The options that tell the experiment's variants apart, as a run recorded them."""
+    if not path.exists():
+        return "n/a"
+    c = json.loads(path.read_text())
+    ddpg, policy, train = c["ddpg"], c["policy"], c["train"]
+    smooth = train["sigma_smooth"] if train["sigma_smooth"] is not None else "of the scene"
+    return (f"λ {ddpg['distill_lambda']:g}, starts {ddpg['learning_starts']}, "
+            f"normalise_q {ddpg.get('normalise_q', False)}, batch {ddpg['batch_size']}, "
+            f"train_every {ddpg.get('train_every', 1)}, {policy['recurrent']}, "
+            f"σ_smooth {smooth}")
 
 
 RUN_LOGS = ("config.json", "episodes.csv", "eval.csv")
@@ -325,7 +342,10 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
     for f in sorted(Path(cfg.out).glob("trajectory_*.png")):
         lines.append(f"![{f.stem}]({f.name})")
     d = result["default_policy"]
-    if d:
+    if not d:
+        lines += ["", "No default policy was installed: not every distilled run is complete "
+                  "(or `--no-install-default`)."]
+    else:
         lines += ["", f"The committed default policy (`orbit_policy/checkpoints/default."
                   f"safetensors`) is the last checkpoint of distilled seed {d['seed']}, the "
                   f"seed whose final policy scores best here ({d['mean_reward']:.3f})"
@@ -335,12 +355,12 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
               "a run cut short shows in the learning curves up to where it got. Each run's "
               "configuration and CSV logs (every loss, reward term and evaluation) are in "
               "[`logs/`](logs).", "",
-              "| run | episodes / budget | env steps | updates | wall time |",
-              "| --- | --- | --- | --- | --- |"]
+              "| run | episodes / budget | env steps | updates | wall time | its config.json |",
+              "| --- | --- | --- | --- | --- | --- |"]
     for name, r in result["runs"].items():
         wall = f"{r['wall_s'] / 60:.1f} min" if r["wall_s"] else "n/a"
         lines.append(f"| {name} | {r['episodes']} / {r['budget']} | {r['env_steps']:.0f} | "
-                     f"{r['updates']:.0f} | {wall} |")
+                     f"{r['updates']:.0f} | {wall} | {r['config']} |")
     lines += ["", "Each run is `orbit train --scene " + cfg.scene
               + " --episodes N --seed S --out DIR` with these arguments:", ""]
     commands = {spec.name: " ".join(spec.args) for spec in cfg.specs()}

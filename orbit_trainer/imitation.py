@@ -33,6 +33,7 @@ from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import EpisodeResult
 from orbit_sim.scene import load_scene
 from orbit_trainer.buffer import ReplayBuffer
+from orbit_trainer.config import integer
 from orbit_trainer.experiment import eval_controller
 
 
@@ -66,6 +67,12 @@ class ImitationConfig:
     """Scene of the closing evaluation from its starts."""
     out: str = "results/imitation"
     """Where the JSON report and the fitted policy file go."""
+
+    def __post_init__(self) -> None:
+        for name in ("updates", "batch_size", "episodes_per_batch", "eval_every"):
+            integer(name, getattr(self, name), 1)
+        if not 0 < self.holdout < 1:
+            raise ValueError(f"holdout must be in (0, 1), got {self.holdout!r}")
 
 
 def split_slots(buffer: ReplayBuffer, holdout: float,
@@ -230,7 +237,9 @@ def _probe_x(data: dict[str, torch.Tensor], inputs: str) -> torch.Tensor:
 def probe(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
     """Which missing input would let an actor imitate the teacher: a fresh head (the actor's
     MLP shape, tanh-bounded) per entry of :data:`PROBE_INPUTS`, fitted on the frozen image
-    features of the run's actor; held-out losses by input, as the imitation report's."""
+    features of the run's actor, on the same minibatches; held-out losses by input, as the
+    imitation report's. The run's encoder was trained on the held-out episodes too, so every
+    loss here is optimistic alike: what the probe measures is the difference between inputs."""
     run = Path(cfg.run)
     actor, _, _ = load_policy(run / "last.safetensors")
     buffer = ReplayBuffer.load(run / "buffer.npz")
@@ -240,6 +249,7 @@ def probe(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
     results = {}
     for inputs in tqdm(PROBE_INPUTS, disable=not progress, desc="probe"):
         torch.manual_seed(cfg.seed)
+        rng = np.random.default_rng(cfg.seed)
         x_train, x_held = _probe_x(data["train"], inputs), _probe_x(data["held"], inputs)
         head = torch.nn.Sequential(torch.nn.Linear(x_train.shape[1], actor.cfg.hidden),
                                    torch.nn.ReLU(), torch.nn.Linear(actor.cfg.hidden, 3),

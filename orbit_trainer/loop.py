@@ -309,6 +309,8 @@ class Trainer:
                    desc=f"train {'baseline' if self.ddpg.baseline else 'distilled'}",
                    unit="ep")
         try:
+            if not resumed and self.episode >= self.cfg.episodes:
+                self.checkpoint()  # --from-bag --episodes 0: keep the pre-filled buffer
             while self.episode < self.cfg.episodes:
                 row = self.run_episode()
                 episodes_csv.write(row)

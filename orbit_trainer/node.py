@@ -110,6 +110,7 @@ class TrainerNode(OrbitNode):
 
         self.t0 = time.perf_counter()
         self.answered_ns = -1
+        self.acting_episode: int | None = None
         self.waiting: tuple[int, float] | None = None
         self.losses: dict[str, float] = {}
         self.episode_return = 0.0
@@ -215,8 +216,9 @@ class TrainerNode(OrbitNode):
             if self.waiting is None or self.waiting[0] != step.ns:
                 self.waiting = (step.ns, time.perf_counter())
             return
-        if step.info.step == 0:
+        if step.info.episode != self.acting_episode:  # noise and recurrent state restart
             self.agent.reset_episode()
+            self.acting_episode = step.info.episode
         action = self.agent.act(step.obs)
         self.cmd_pub.publish(codecs.encode_twist(action))
         self.answered_ns, self.waiting = step.ns, None

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 
 from orbit_policy.controller import DEFAULT_CHECKPOINT
+from orbit_trainer import experiment
 from orbit_trainer.config import ExperimentConfig
 from orbit_trainer.experiment import report, run_trainings
 
@@ -25,7 +27,8 @@ def test_every_run_gets_the_shared_options_and_the_longest_starts_first():
         "distilled", "baseline"]
 
 
-def test_a_tiny_experiment_writes_its_report_and_resumes_as_a_no_op(short_scene, tmp_path):
+def test_a_tiny_experiment_writes_its_report_and_resumes_as_a_no_op(short_scene, tmp_path,
+                                                                    monkeypatch):
     cfg = ExperimentConfig(scene=str(short_scene), seeds=(0,), distilled_episodes=2,
                            baseline_episodes=2, smooth_episodes=1, runs=str(tmp_path / "runs"),
                            out=str(tmp_path / "out"), eval_every=1, learning_starts=8,
@@ -51,6 +54,15 @@ def test_a_tiny_experiment_writes_its_report_and_resumes_as_a_no_op(short_scene,
         (c, st) for c in ("baseline", "distilled", "mpc", "smooth") for st in ("0,0", "0,20")]
     text = (out / "README.md").read_text()
     assert "| MPC-distilled DDPG |" in text and "--learning-starts 8" in text
+    assert "λ 1, starts 8, normalise_q True" in text  # as the run's config.json has it
+    # The default policy is installed only once every distilled run is complete.
+    installed = tmp_path / "default.safetensors"
+    monkeypatch.setattr(experiment, "DEFAULT_CHECKPOINT", installed)
+    assert report(replace(cfg, distilled_episodes=3, install_default=True))[
+        "default_policy"] is None and not installed.exists()
+    assert report(replace(cfg, install_default=True))["default_policy"]["seed"] == 0
+    assert installed.read_bytes() == (tmp_path / "runs/distilled/seed0/last.safetensors"
+                                      ).read_bytes()
     # Run again: every run is complete, so nothing trains and the logs keep their rows.
     episodes = (tmp_path / "runs/distilled/seed0/episodes.csv").read_text()
     run_trainings(cfg)

@@ -112,3 +112,10 @@ def test_the_probe_sees_the_previous_action_and_the_step(tiny_run, tmp_path):
     assert list(report["inputs"]) == list(PROBE_INPUTS)
     assert json.loads((tmp_path / "probe" / "probe.json").read_text())["inputs"].keys() == (
         report["inputs"].keys())
+
+
+def test_imitation_config_validation():
+    for field, value in [("updates", 0), ("eval_every", 0), ("batch_size", 1.5),
+                         ("holdout", 1.0)]:
+        with pytest.raises(ValueError, match=field):
+            ImitationConfig(run="r", **{field: value})

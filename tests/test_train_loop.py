@@ -5,11 +5,13 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from orbit_policy.checkpoint import load_policy
 from orbit_policy.config import PolicyConfig
+from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import DDPGConfig, TrainConfig
 from orbit_trainer.loop import Trainer
 
@@ -74,3 +76,15 @@ def test_a_moved_run_directory_resumes_with_a_larger_budget(short_scene, tmp_pat
     assert (moved.episode, moved.agent.num_updates) == (2, first.agent.num_updates)
     moved.train(progress=False)
     assert [r["episode"] for r in rows(tmp_path / "moved" / "episodes.csv")] == ["1", "2", "3"]
+
+
+def test_a_run_with_nothing_to_train_keeps_its_prefilled_buffer(short_scene, tmp_path):
+    trainer = make(short_scene, tmp_path / "run", episodes=0)
+    frame = np.zeros((84, 84, 3), np.uint8)
+    trainer.buffer.start_episode(frame)
+    for t in range(3):
+        trainer.buffer.add(np.zeros(3), np.ones(3), 0.5, frame, False, t == 2)
+    trainer.train(progress=False)  # what `orbit train --from-bag B --episodes 0` runs
+    assert len(ReplayBuffer.load(tmp_path / "run" / "buffer.npz")) == 3
+    resumed = make(short_scene, tmp_path / "run", episodes=1)
+    assert resumed.prepare() and len(resumed.buffer) == 3
