@@ -37,6 +37,10 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     domain, lock = reserve_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # UDP on loopback only: Fast DDS's shared-memory transport keeps port segments in /dev/shm
+    # that the tests' SIGKILLed processes leave behind; they are the suspected cause of one
+    # full run in which the teacher never heard the sim (domain 72's stale ports were there).
+    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
     with lock:
         yield domain
 
