@@ -225,8 +225,8 @@ class ExperimentConfig:
     """Episode budget of baseline DDPG (λ = 0): 5x the distilled one, as its episodes mostly
     end in an early crash (the report gives both runs' environment steps)."""
     smooth_episodes: int = 200
-    """Episode budget of the smooth + recurrent run (σ_smooth = 0.2, GRU), seed 0 only;
-    0 skips it."""
+    """Episode budget of the smooth + recurrent runs (σ_smooth = 0.2, GRU), one per seed;
+    0 skips them."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"
@@ -254,18 +254,19 @@ class ExperimentConfig:
     update costs ~3.5x theirs on this machine's CPU, so ~1.7x per environment step)."""
 
     def specs(self) -> list[RunSpec]:
-        """Every run, in the order they are started: the smooth + recurrent run first (the
-        longest, so that it does not finish alone), then seed by seed, distilled and baseline
-        side by side, so that a cut-short experiment still has complete pairs."""
+        """Every run, in the order they are started: seed by seed, the smooth + recurrent run
+        (the longest per episode), then distilled and baseline, so that a cut-short experiment
+        still has complete sets."""
         common = ("--eval-every", str(self.eval_every),
                   "--learning-starts", str(self.learning_starts))
         lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}",
                *(("--normalise-q",) if self.normalise_q else ()))
-        out = [RunSpec("smooth", self.seeds[0], self.smooth_episodes,
-                       (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
-                        "--batch-size", str(self.smooth_batch_size),
-                        "--train-every", str(self.smooth_train_every)))]
+        smooth = (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
+                  "--batch-size", str(self.smooth_batch_size),
+                  "--train-every", str(self.smooth_train_every))
+        out = []
         for s in self.seeds:
+            out.append(RunSpec("smooth", s, self.smooth_episodes, smooth))
             out.append(RunSpec("distilled", s, self.distilled_episodes, lam))
             out.append(RunSpec("baseline", s, self.baseline_episodes, (*common, "--baseline")))
         return [s for s in out if s.episodes > 0]

@@ -100,7 +100,8 @@ def learning_curves(cfg: ExperimentConfig, mpc_score: float, out: Path) -> dict[
     runs = Path(cfg.runs)
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
     curves: dict[str, Any] = {}
-    for name, color in (("distilled", "tab:orange"), ("baseline", "tab:blue")):
+    for name, color in (("distilled", "tab:orange"), ("baseline", "tab:blue"),
+                        ("smooth", "tab:purple")):
         per_seed_eval, per_seed_train = [], []
         for s in cfg.seeds:
             d = runs / name / f"seed{s}"
@@ -239,7 +240,7 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
               "learning_curves": curves, "runs": run_info, "walls_this_call_s": walls or {},
               "mpc_score": mpc_score, "default_policy": default,
               "episodes_to_mpc_level": {n: first_episode_reaching(curves.get(n), mpc_score)
-                                        for n in ("distilled", "baseline")},
+                                        for n in ("distilled", "baseline", "smooth")},
               "machine": {"platform": platform.platform(), "processor": platform.processor(),
                           "python": platform.python_version(),
                           "cpus": os.cpu_count()}}

@@ -15,7 +15,8 @@ from orbit_trainer.experiment import report, run_trainings
 def test_every_run_gets_the_shared_options_and_the_longest_starts_first():
     specs = ExperimentConfig(seeds=(3, 4), learning_starts=123).specs()
     assert [(s.name, s.seed) for s in specs] == [
-        ("smooth", 3), ("distilled", 3), ("baseline", 3), ("distilled", 4), ("baseline", 4)]
+        ("smooth", 3), ("distilled", 3), ("baseline", 3),
+        ("smooth", 4), ("distilled", 4), ("baseline", 4)]
     for s in specs:
         assert s.args[s.args.index("--learning-starts") + 1] == "123"
         assert ("--baseline" in s.args) == (s.name == "baseline")
