@@ -56,7 +56,9 @@ def cmd_train(args: argparse.Namespace) -> int:
                       q_filter=args.q_filter, normalise_q=args.normalise_q,
                       learning_starts=args.learning_starts,
                       buffer_size=args.buffer_size, batch_size=args.batch_size,
-                      train_every=args.train_every)
+                      train_every=args.train_every, seq_len=args.seq_len,
+                      burn_in=args.burn_in, from_start=args.from_start,
+                      ou_sigma=args.ou_sigma, grad_clip=args.grad_clip)
     policy = PolicyConfig(trunk=args.trunk, recurrent=args.recurrent)
     trainer = Trainer(train, ddpg, policy)
     if args.from_bag:
@@ -91,16 +93,16 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 def cmd_imitate(args: argparse.Namespace) -> int:
     import torch
 
-    from orbit_trainer.imitation import ImitationConfig, imitate, probe
+    from orbit_trainer.imitation import ImitationConfig, imitate, oracle, probe
 
     torch.set_num_threads(1)
     cfg = ImitationConfig(run=args.run, updates=args.updates, batch_size=args.batch_size,
                           episodes_per_batch=args.episodes_per_batch, lr=args.lr,
                           holdout=args.holdout, trunk=args.trunk, recurrent=args.recurrent,
                           eval_every=args.eval_every, seed=args.seed, scene=args.scene,
-                          out=args.out)
-    if args.probe:
-        report = probe(cfg, progress=not args.no_progress)
+                          out=args.out, oracle_episodes=args.oracle_episodes)
+    if args.probe or args.oracle:
+        report = (probe if args.probe else oracle)(cfg, progress=not args.no_progress)
         print(json.dumps({"zero_action_loss": report["zero_action_loss"]}
                          | {k: v["best_heldout_loss"] for k, v in report["inputs"].items()}))
         return 0
@@ -231,11 +233,23 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--jitter", type=float, default=TrainConfig.jitter,
                    help="override the box-position jitter of training resets (m)")
     t.add_argument("--learning-starts", type=int, default=DDPGConfig.learning_starts)
+    t.add_argument("--ou-sigma", type=float, default=DDPGConfig.ou_sigma,
+                   help="Ornstein-Uhlenbeck noise scale (normalised action units)")
+    t.add_argument("--grad-clip", type=float, default=DDPGConfig.grad_clip,
+                   help="max gradient norm per network (default: no clipping)")
     t.add_argument("--buffer-size", type=int, default=DDPGConfig.buffer_size)
     t.add_argument("--batch-size", type=int, default=DDPGConfig.batch_size,
                    help="minibatch size (sequences with --recurrent)")
     t.add_argument("--train-every", type=int, default=DDPGConfig.train_every,
                    help="environment steps per update")
+    t.add_argument("--seq-len", type=int, default=DDPGConfig.seq_len,
+                   help="with --recurrent: trained steps per sampled sequence")
+    t.add_argument("--burn-in", type=int, default=DDPGConfig.burn_in,
+                   help="with --recurrent: warm-up steps before them (at most back to the "
+                        "episode start; >= max_steps gives the whole history)")
+    t.add_argument("--from-start", action="store_true",
+                   help="with --recurrent: train windows of --seq-len steps from the episode "
+                        "start (the whole history), without burn-in")
     t.add_argument("--eval-every", type=int, default=TrainConfig.eval_every)
     t.add_argument("--checkpoint-every", type=int, default=TrainConfig.checkpoint_every)
     t.add_argument("--torch-threads", type=int, default=TrainConfig.torch_threads)
@@ -294,6 +308,10 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--probe", action="store_true",
                     help="instead: fit heads on the run actor's frozen image features, with "
                     "and without the previous action and the step index (probe.json)")
+    im.add_argument("--oracle", action="store_true",
+                    help="instead: fly the run's actor as in training, label its states by "
+                    "the MPC and fit heads on ground-truth state features (oracle.json)")
+    im.add_argument("--oracle-episodes", type=int, default=ImitationConfig.oracle_episodes)
     im.add_argument("--no-progress", action="store_true")
     im.set_defaults(func=cmd_imitate)
 

@@ -41,6 +41,8 @@ BUFFER_VERSION = 1
 _ARRAYS = ("obs", "actions", "mpc_actions", "rewards", "terminated", "truncated", "valid",
            "episode")
 _SCALARS = ("capacity", "head", "size", "count", "cur", "current_episode", "next_episode")
+_LOOK_BACK = 128
+"""Slots a from-start sequence sampler looks back at a time for its episode's first step."""
 
 
 class ReplayBatch(NamedTuple):
@@ -191,12 +193,16 @@ class ReplayBuffer:
         )
 
     def sample_sequences(
-        self, batch_size: int, seq_len: int, burn_in: int, device: str | torch.device = "cpu"
+        self, batch_size: int, seq_len: int, burn_in: int, device: str | torch.device = "cpu",
+        from_start: bool = False,
     ) -> SequenceBatch:
         """Windows whose first trained step t0 is uniform over all stored transitions.
 
         The window starts up to `burn_in` steps before t0, but never before the episode's
         first stored step (at a true episode start the zero initial state is exact).
+        With `from_start`, every window starts at its episode's first stored step (episodes
+        drawn in proportion to their length), `burn_in` is ignored, all of its first
+        `seq_len` steps are trained, and the window is cut to the longest episode drawn.
         """
         if seq_len < 1 or burn_in < 0:
             raise ValueError(f"need seq_len >= 1 and burn_in >= 0, got {seq_len}, {burn_in}")
@@ -208,12 +214,24 @@ class ReplayBuffer:
             ok = self.valid[slots] & (self.episode[slots] == ep)
             return np.cumprod(ok, axis=1).sum(axis=1)
 
-        back = (t0[:, None] - np.arange(1, burn_in + 1)) % n
-        b = same_episode_run(back) if burn_in else np.zeros(batch_size, dtype=np.int64)
-        start = (t0 - b)[:, None]
-        length = burn_in + seq_len
+        if from_start:
+            b = np.zeros(batch_size, dtype=np.int64)  # stored steps before t0 in its episode
+            active = np.ones(batch_size, dtype=bool)
+            while active.any():  # look back in chunks until every episode's start is found
+                chunk = min(_LOOK_BACK, n - 1 - int(b.max()))
+                run = same_episode_run(((t0 - b)[:, None] - np.arange(1, chunk + 1)) % n)
+                b += np.where(active, run, 0)
+                active &= (run == chunk) & (b < n - 1)
+            start = (t0 - b)[:, None]
+            k = same_episode_run((start + np.arange(seq_len)) % n)[:, None]
+            b, length = np.zeros(batch_size, dtype=np.int64), int(k.max())
+        else:
+            back = (t0[:, None] - np.arange(1, burn_in + 1)) % n
+            b = same_episode_run(back) if burn_in else np.zeros(batch_size, dtype=np.int64)
+            start = (t0 - b)[:, None]
+            length = burn_in + seq_len
+            k = same_episode_run((start + np.arange(length)) % n)[:, None]  # >= b + 1
         pos = np.arange(length)
-        k = same_episode_run((start + pos) % n)[:, None]  # valid steps from start, >= b + 1
         steps = (start + np.minimum(pos, k - 1)) % n
         frames = (start + np.minimum(np.arange(length + 1), k)) % n
         mask = (pos >= b[:, None]) & (pos < b[:, None] + seq_len) & (pos < k)

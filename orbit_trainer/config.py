@@ -100,6 +100,12 @@ class DDPGConfig:
     burn_in: int = 8
     """Recurrent nets only: steps before the trained part that only warm up the state."""
 
+    from_start: bool = False
+    """Recurrent nets only: train windows that start at their episode's first step (no
+    burn-in), so that the recurrent state learns from the whole history. The Orbit reference
+    q_d(t) moves with time: how far the UAV lags it is only known by integrating since the
+    shot started, which windows from a zero state in mid-episode cannot teach."""
+
     def __post_init__(self) -> None:
         def positive(name: str, v: float) -> None:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -123,7 +129,7 @@ class DDPGConfig:
             )
         if not (isinstance(self.distill_decay, (int, float)) and 0 < self.distill_decay <= 1):
             raise ValueError(f"distill_decay must be in (0, 1], got {self.distill_decay!r}")
-        for name in ("q_filter", "normalise_q"):
+        for name in ("q_filter", "normalise_q", "from_start"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         positive("ou_theta", self.ou_theta)

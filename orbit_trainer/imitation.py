@@ -15,7 +15,9 @@ DDPG run's budget. ``--probe`` (:func:`probe`) asks which extra input would help
 from __future__ import annotations
 
 import json
+import math
 import time
+from collections import defaultdict
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -33,8 +35,9 @@ from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import EpisodeResult
 from orbit_sim.scene import load_scene
 from orbit_trainer.buffer import ReplayBuffer
-from orbit_trainer.config import integer
+from orbit_trainer.config import DDPGConfig, integer
 from orbit_trainer.experiment import eval_controller
+from orbit_trainer.noise import OUNoise
 
 
 @dataclass(frozen=True)
@@ -67,9 +70,13 @@ class ImitationConfig:
     """Scene of the closing evaluation from its starts."""
     out: str = "results/imitation"
     """Where the JSON report and the fitted policy file go."""
+    oracle_episodes: int = 80
+    """``--oracle``: training-like episodes flown by the run's actor to collect labelled
+    states."""
 
     def __post_init__(self) -> None:
-        for name in ("updates", "batch_size", "episodes_per_batch", "eval_every"):
+        for name in ("updates", "batch_size", "episodes_per_batch", "eval_every",
+                     "oracle_episodes"):
             integer(name, getattr(self, name), 1)
         if not 0 < self.holdout < 1:
             raise ValueError(f"holdout must be in (0, 1), got {self.holdout!r}")
@@ -225,6 +232,32 @@ def probe_inputs(actor: Actor, buffer: ReplayBuffer, slots: np.ndarray,
             "target": torch.from_numpy(np.vstack(target)).float()}
 
 
+def fit_head(x_train: torch.Tensor, y_train: torch.Tensor, x_held: torch.Tensor,
+             y_held: torch.Tensor, hidden: int, cfg: ImitationConfig) -> dict[str, Any]:
+    """Fit a fresh head (the actor's MLP shape, tanh-bounded) from ``x`` to the normalised
+    a_MPC ``y`` by MSE: ``cfg.updates`` Adam steps on minibatches of ``cfg.batch_size``,
+    seeded by ``cfg.seed`` (so every input set sees the same minibatch indices); returns the
+    best and final held-out losses and the curve."""
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    head = torch.nn.Sequential(torch.nn.Linear(x_train.shape[1], hidden), torch.nn.ReLU(),
+                               torch.nn.Linear(hidden, 3), torch.nn.Tanh())
+    opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)
+    curve = []
+    for step in range(1, cfg.updates + 1):
+        i = torch.from_numpy(rng.integers(len(x_train), size=cfg.batch_size))
+        loss = F.mse_loss(head(x_train[i]), y_train[i])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if step % cfg.eval_every == 0 or step == cfg.updates:
+            with torch.no_grad():
+                curve.append({"update": step,
+                              "heldout_loss": F.mse_loss(head(x_held), y_held).item()})
+    return {"best_heldout_loss": min(c["heldout_loss"] for c in curve),
+            "final_heldout_loss": curve[-1]["heldout_loss"], "curve": curve}
+
+
 def _probe_x(data: dict[str, torch.Tensor], inputs: str) -> torch.Tensor:
     parts = [data["features"]]
     if inputs in ("image + previous action", "image + both"):
@@ -246,32 +279,132 @@ def probe(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
     rng = np.random.default_rng(cfg.seed)
     train, held = split_slots(buffer, cfg.holdout, rng)
     data = {"train": probe_inputs(actor, buffer, train), "held": probe_inputs(actor, buffer, held)}
-    results = {}
-    for inputs in tqdm(PROBE_INPUTS, disable=not progress, desc="probe"):
-        torch.manual_seed(cfg.seed)
-        rng = np.random.default_rng(cfg.seed)
-        x_train, x_held = _probe_x(data["train"], inputs), _probe_x(data["held"], inputs)
-        head = torch.nn.Sequential(torch.nn.Linear(x_train.shape[1], actor.cfg.hidden),
-                                   torch.nn.ReLU(), torch.nn.Linear(actor.cfg.hidden, 3),
-                                   torch.nn.Tanh())
-        opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)
-        curve = []
-        for step in range(1, cfg.updates + 1):
-            i = torch.from_numpy(rng.integers(len(x_train), size=cfg.batch_size))
-            loss = F.mse_loss(head(x_train[i]), data["train"]["target"][i])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            if step % cfg.eval_every == 0 or step == cfg.updates:
-                with torch.no_grad():
-                    held_loss = F.mse_loss(head(x_held), data["held"]["target"]).item()
-                curve.append({"update": step, "heldout_loss": held_loss})
-        results[inputs] = {"best_heldout_loss": min(c["heldout_loss"] for c in curve),
-                           "final_heldout_loss": curve[-1]["heldout_loss"], "curve": curve}
+    results = {
+        inputs: fit_head(_probe_x(data["train"], inputs), data["train"]["target"],
+                         _probe_x(data["held"], inputs), data["held"]["target"],
+                         actor.cfg.hidden, cfg)
+        for inputs in tqdm(PROBE_INPUTS, disable=not progress, desc="probe")}
     report = {"config": asdict(cfg), "zero_action_loss": float(
         (data["held"]["target"] ** 2).mean()), "heldout": len(held), "train": len(train),
               "inputs": results}
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "probe.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _unit(angle: float) -> list[float]:
+    return [math.cos(angle), math.sin(angle)]
+
+
+def state_features(info: dict[str, Any], center: np.ndarray, previous_action: np.ndarray,
+                   max_steps: int) -> dict[str, list[float]]:
+    """Ground-truth descriptions of one step's state (angles as cos, sin):
+
+    range, altitude and heading_error (target bearing minus camera yaw) are the geometry a
+    single image shows; bearing is where on the circle the UAV is (the background);
+    previous_action the normalised action executed in the step before (eq. 6 smooths
+    against it); step k / max_steps; phase_lag how far the reference point q_d(t) of
+    eqs. 8-9 is ahead of the UAV around the centre, which no single image shows.
+    """
+    st = info["state"]
+    q, q_d, target = st["q"], st["q_d"], st["target"]
+    bearing = math.atan2(q[1] - center[1], q[0] - center[0])
+    ref_bearing = math.atan2(q_d[1] - center[1], q_d[0] - center[0])
+    return {
+        "range": [math.hypot(q[0] - center[0], q[1] - center[1])],
+        "altitude": [float(q[2])],
+        "heading_error": _unit(_wrap(math.atan2(target[1] - q[1], target[0] - q[0])
+                                     - st["yaw"])),
+        "bearing": _unit(bearing),
+        "previous_action": [float(a) for a in previous_action],
+        "step": [st["step"] / max_steps],
+        "phase_lag": _unit(_wrap(ref_bearing - bearing)),
+    }
+
+
+_GEOMETRY = ("range", "altitude", "heading_error")
+ORACLE_INPUTS = {
+    "range + altitude + heading error": _GEOMETRY,
+    "+ bearing": (*_GEOMETRY, "bearing"),
+    "+ previous action": (*_GEOMETRY, "previous_action"),
+    "+ step": (*_GEOMETRY, "step"),
+    "+ bearing + previous action + step": (*_GEOMETRY, "bearing", "previous_action", "step"),
+    "+ phase lag": (*_GEOMETRY, "phase_lag"),
+    "+ phase lag + previous action": (*_GEOMETRY, "phase_lag", "previous_action"),
+}
+"""Feature sets of ``--oracle``, each a tuple of :func:`state_features` keys."""
+
+
+def collect_labelled_states(actor: Actor, policy_cfg: Any, ddpg: DDPGConfig, scene_name: str,
+                            episodes: int, seed: int) -> tuple[dict[str, np.ndarray], dict]:
+    """Fly ``episodes`` training-like episodes (random starts, the actor plus its run's OU
+    noise), label each state by the MPC; per-step features, a_MPC / limits and episode ids."""
+    env = OrbitEnv(load_scene(scene_name))
+    teacher = MPCTeacher.for_scene(env.scene)
+    controller = PolicyController(actor, policy_cfg)
+    noise = OUNoise(3, ddpg.ou_theta, ddpg.ou_sigma, ddpg.ou_dt, seed=seed)
+    high = np.asarray(policy_cfg.action_high, np.float32)
+    rows: dict[str, list] = defaultdict(list)
+    try:
+        for ep in range(episodes):
+            obs, info = env.reset(seed=seed if ep == 0 else None)
+            controller.reset()
+            teacher.reset()
+            noise.reset()
+            previous, done = np.zeros(3, np.float32), False
+            while not done:
+                for k, v in state_features(info, env.reference.center, previous,
+                                           env.scene.max_steps).items():
+                    rows[k].append(v)
+                rows["target"].append(teacher.act(obs, info) / high)
+                rows["episode"].append(ep)
+                action = np.clip(controller.act(obs) + high * noise.sample(), -high, high)
+                previous = action / high
+                obs, _, terminated, truncated, info = env.step(action)
+                done = terminated or truncated
+        stats = {"teacher_fallbacks": teacher.mpc.stats.get("fallbacks", 0)}
+    finally:
+        env.close()
+    return {k: np.asarray(v, np.float32) for k, v in rows.items()}, stats
+
+
+def oracle(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
+    """What does the teacher act on that the image lacks? States of the run's actor flown as
+    in training are labelled by the MPC and described by ground truth
+    (:func:`state_features`); a fresh head per feature set of :data:`ORACLE_INPUTS` is fitted
+    to a_MPC (standardised inputs, whole episodes held out, as the probe). A set that brings
+    the held-out loss far below the image probe's names what the image is missing."""
+    run = Path(cfg.run)
+    actor, policy_cfg, _ = load_policy(run / "last.safetensors")
+    config = run / "config.json"
+    ddpg = (DDPGConfig.from_dict(json.loads(config.read_text())["ddpg"]) if config.exists()
+            else DDPGConfig())
+    t0 = time.perf_counter()
+    data, stats = collect_labelled_states(actor, policy_cfg, ddpg, cfg.scene,
+                                          cfg.oracle_episodes, cfg.seed)
+    collect_s = time.perf_counter() - t0
+    rng = np.random.default_rng(cfg.seed)
+    episodes = np.unique(data["episode"])
+    held_eps = rng.choice(episodes, size=max(1, round(cfg.holdout * len(episodes))),
+                          replace=False)
+    held = np.isin(data["episode"], held_eps)
+    y = torch.from_numpy(data["target"])
+    results = {}
+    for name, keys in tqdm(ORACLE_INPUTS.items(), disable=not progress, desc="oracle"):
+        x = np.concatenate([data[k] for k in keys], axis=1)
+        mean, std = x[~held].mean(0), x[~held].std(0) + 1e-6
+        x = torch.from_numpy((x - mean) / std)
+        results[name] = fit_head(x[~held], y[~held], x[held], y[held], policy_cfg.hidden, cfg)
+    report = {"config": asdict(cfg), "ddpg_noise": {"ou_theta": ddpg.ou_theta,
+                                                    "ou_sigma": ddpg.ou_sigma},
+              "zero_action_loss": float((y[held] ** 2).mean()), "heldout": int(held.sum()),
+              "train": int((~held).sum()), "collect_s": collect_s, **stats, "inputs": results}
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "oracle.json").write_text(json.dumps(report, indent=2) + "\n")
     return report

@@ -144,7 +144,8 @@ def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_s
     out: dict[str, float] = {}
     for _ in range(ddpg.updates_per_step):
         if agent.recurrent:
-            batch = buffer.sample_sequences(ddpg.batch_size, ddpg.seq_len, ddpg.burn_in)
+            batch = buffer.sample_sequences(ddpg.batch_size, ddpg.seq_len, ddpg.burn_in,
+                                            from_start=ddpg.from_start)
         else:
             batch = buffer.sample(ddpg.batch_size)
         out = agent.update(batch)

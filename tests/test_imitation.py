@@ -11,17 +11,21 @@ import torch
 
 from orbit_policy.checkpoint import load_policy
 from orbit_policy.config import PolicyConfig
+from orbit_sim.env import OrbitEnv
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import DDPGConfig, TrainConfig
 from orbit_trainer.imitation import (
+    ORACLE_INPUTS,
     PROBE_INPUTS,
     ImitationConfig,
     heldout_loss,
     imitate,
+    oracle,
     probe,
     probe_inputs,
     sequences,
     split_slots,
+    state_features,
     zero_action_loss,
 )
 from orbit_trainer.loop import Trainer
@@ -114,8 +118,45 @@ def test_the_probe_sees_the_previous_action_and_the_step(tiny_run, tmp_path):
         report["inputs"].keys())
 
 
+def test_state_features_describe_the_shot_geometry_and_the_reference_phase():
+    env = OrbitEnv("paper")
+    try:
+        _, info = env.reset(seed=0, options={"start": (0.0, 0.0)})
+        center = env.reference.center
+        f = state_features(info, center, np.zeros(3), env.scene.max_steps)
+        assert f["range"] == [pytest.approx(10 * np.sqrt(2))]  # the start circle
+        assert f["altitude"] == [pytest.approx(env.scene.start_altitude)]
+        assert f["heading_error"] == pytest.approx([1.0, 0.0])  # framed on the subject
+        assert f["bearing"] == pytest.approx([-np.sqrt(0.5), -np.sqrt(0.5)])  # 225 degrees
+        assert f["phase_lag"] == pytest.approx([1.0, 0.0])  # q_d(0) is on the UAV's bearing
+        assert f["step"] == [0.0]
+        previous = np.array([0.0, 0.0, 0.0])
+        for _ in range(3):  # hovering: the reference runs ahead, counter-clockwise
+            info = env.step(previous)[-1]
+        f = state_features(info, center, previous, env.scene.max_steps)
+        lag = np.arctan2(f["phase_lag"][1], f["phase_lag"][0])
+        assert lag == pytest.approx(env.reference.omega * 3 * env.scene.dt)
+        assert f["step"] == [pytest.approx(3 / env.scene.max_steps)]
+    finally:
+        env.close()
+
+
+def test_the_oracle_fits_every_feature_set_on_labelled_states(tiny_run, short_scene, tmp_path):
+    cfg = ImitationConfig(run=str(tiny_run), updates=40, batch_size=16, eval_every=20,
+                          scene=str(short_scene), oracle_episodes=4, holdout=0.25,
+                          out=str(tmp_path / "oracle"))
+    report = oracle(cfg, progress=False)
+    assert list(report["inputs"]) == list(ORACLE_INPUTS)
+    assert report["train"] > 0 and report["heldout"] > 0
+    assert report["train"] + report["heldout"] <= 4 * 12
+    assert report["zero_action_loss"] > 0
+    assert all(np.isfinite(v["best_heldout_loss"]) for v in report["inputs"].values())
+    assert json.loads((tmp_path / "oracle" / "oracle.json").read_text())["inputs"].keys() == (
+        report["inputs"].keys())
+
+
 def test_imitation_config_validation():
     for field, value in [("updates", 0), ("eval_every", 0), ("batch_size", 1.5),
-                         ("holdout", 1.0)]:
+                         ("holdout", 1.0), ("oracle_episodes", 0)]:
         with pytest.raises(ValueError, match=field):
             ImitationConfig(run="r", **{field: value})

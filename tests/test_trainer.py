@@ -165,6 +165,32 @@ def test_sequences_never_cross_episodes(capacity: int, max_len: int) -> None:
         assert b.terminated[row, max(on)].item() == float(ref[steps[max(on)]]["term"])
 
 
+@pytest.mark.parametrize(("capacity", "max_len", "seq_len"),
+                         [(60, 12, 20), (400, 30, 10), (1000, 200, 150)])
+def test_sequences_from_start_train_the_whole_history(capacity: int, max_len: int,
+                                                      seq_len: int) -> None:
+    buf = ReplayBuffer(capacity, SHAPE, seed=3)
+    ref = fill(buf, 600, max_len, seed=4)  # episodes of up to 200 steps: several look-backs
+    oldest = len(ref) - len(buf)
+    b = buf.sample_sequences(200, seq_len, burn_in=5, from_start=True)
+    trained = []
+    for row in range(200):
+        steps = b.actions[row, :, 0].long().tolist()
+        s0 = steps[0]
+        assert ref[s0]["t"] == 0 or s0 == oldest  # the episode's first stored step
+        stored = sum(1 for i in range(s0, len(ref)) if ref[i]["episode"] == ref[s0]["episode"])
+        on = [i for i, m in enumerate(b.mask[row].tolist()) if m]
+        assert on == list(range(min(seq_len, stored)))  # trained from the first step, no burn-in
+        for i in on:
+            assert steps[i] == s0 + i
+            assert fid(b.obs[row, i].numpy()) == ref[s0 + i]["obs"]
+            assert fid(b.obs[row, i + 1].numpy()) == ref[s0 + i]["next"]
+        trained.append(len(on))
+    assert b.mask.shape[1] == max(trained) and b.obs.shape[1] == max(trained) + 1
+    assert max(trained) == seq_len or max_len < seq_len
+    assert min(trained) < max(trained)
+
+
 def test_ou_noise_statistics_and_state() -> None:
     ou = OUNoise(3, theta=0.15, sigma=0.0, seed=0)
     ou.x[:] = 1.0

@@ -1,4 +1,5 @@
-"""Print the imitation tables from the reports of ``orbit imitate`` (and ``--probe``) kept here.
+"""Print the imitation tables from the reports of ``orbit imitate`` (``--probe``, ``--oracle``)
+kept here.
 
 Run from the repository root: ``python results/imitation/table.py``.
 """
@@ -9,6 +10,14 @@ import json
 from pathlib import Path
 
 HERE = Path(__file__).parent
+
+
+def print_inputs(report: dict) -> None:
+    """The held-out losses of a probe or oracle report, one row per input set."""
+    print("| inputs | best held-out loss | final |")
+    print("| --- | --- | --- |")
+    for inputs, v in report["inputs"].items():
+        print(f"| {inputs} | {v['best_heldout_loss']:.3f} | {v['final_heldout_loss']:.3f} |")
 
 
 def main() -> None:
@@ -28,16 +37,14 @@ def main() -> None:
               f"{ev['run_policy']['mean_reward']:.2f} / {ev['mpc']['mean_reward']:.2f} | "
               f"{collides} of {len(ev['imitation']['per_start'])} starts |")
 
-    probe = HERE / "probe" / "probe.json"
-    if probe.exists():
-        r = json.loads(probe.read_text())
-        print(f"\nProbe heads on the frozen image features (zero-action loss "
-              f"{r['zero_action_loss']:.3f}):\n")
-        print("| inputs | best held-out loss | final |")
-        print("| --- | --- | --- |")
-        for inputs, v in r["inputs"].items():
-            print(f"| {inputs} | {v['best_heldout_loss']:.3f} | {v['final_heldout_loss']:.3f} |")
-
+    for name, what in (("probe", "Probe heads on the frozen image features"),
+                       ("oracle", "Oracle heads on ground-truth state features")):
+        path = HERE / name / f"{name}.json"
+        if path.exists():
+            r = json.loads(path.read_text())
+            print(f"\n{what} ({r['train']} + {r['heldout']} held-out transitions, zero-action "
+                  f"loss {r['zero_action_loss']:.3f}):\n")
+            print_inputs(r)
 
 if __name__ == "__main__":
     main()
