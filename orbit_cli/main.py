@@ -95,6 +95,14 @@ def cmd_imitate(args: argparse.Namespace) -> int:
 
     from orbit_trainer.imitation import ImitationConfig, imitate, oracle, probe
 
+    if args.probe and args.oracle:
+        print("orbit imitate: --probe and --oracle are two different reports: pick one",
+              file=sys.stderr)
+        return 2
+    if (args.probe or args.oracle) and (args.trunk or args.recurrent):
+        print("orbit imitate: --trunk/--recurrent choose the fitted actor; --probe and "
+              "--oracle fit heads only", file=sys.stderr)
+        return 2
     torch.set_num_threads(1)
     cfg = ImitationConfig(run=args.run, updates=args.updates, batch_size=args.batch_size,
                           episodes_per_batch=args.episodes_per_batch, lr=args.lr,

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from orbit_cli.main import main
 from orbit_policy.checkpoint import load_policy
 from orbit_policy.config import PolicyConfig
 from orbit_sim.env import OrbitEnv
@@ -160,3 +161,10 @@ def test_imitation_config_validation():
                          ("holdout", 1.0), ("oracle_episodes", 0)]:
         with pytest.raises(ValueError, match=field):
             ImitationConfig(run="r", **{field: value})
+
+
+@pytest.mark.parametrize("flags", [["--probe", "--oracle"], ["--oracle", "--recurrent", "gru"],
+                                   ["--probe", "--trunk", "nature"]])
+def test_imitate_cli_rejects_flags_that_would_be_ignored(flags, tmp_path, capsys):
+    assert main(["imitate", str(tmp_path), *flags]) == 2
+    assert "orbit imitate:" in capsys.readouterr().err
