@@ -32,6 +32,7 @@ from orbit_sim.scene import (
     load_scene,
     scene_from_dict,
 )
+from orbit_sim.shot import ShotProgress, wrap_angle
 from orbit_sim.tracker import YawTracker
 from orbit_sim.world import World
 
@@ -306,3 +307,19 @@ def test_missing_calibration_is_a_clear_error(tmp_path):
     (tmp_path / "s.toml").write_text('starts = [[0.0, 0.0]]\n')
     with pytest.raises(SceneError, match="orbit calibrate"):
         load_scene(tmp_path / "s.toml")
+
+
+def test_shot_progress_estimates_the_phase_lag_from_heading_and_clock():
+    shot = ShotProgress(omega=0.5)
+    with pytest.raises(RuntimeError, match="reset"):
+        shot.update(0.0)
+    shot.reset(3.0)  # tracking perfectly: the heading turns with the reference, across +-pi
+    for k in range(1, 41):
+        shot.update(wrap_angle(3.0 + 0.5 * 0.4 * k))
+        assert shot.lag(0.4 * k) == pytest.approx(0.0, abs=1e-9)
+    assert shot.turned == pytest.approx(8.0)
+    shot.reset(-1.0)  # hovering: the reference runs away at omega, wrapped
+    for _ in range(20):
+        shot.update(-1.0)
+    assert shot.lag(8.0) == pytest.approx(wrap_angle(4.0))
+
