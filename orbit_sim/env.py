@@ -10,6 +10,8 @@ Step k -> k+1, with T = scene.dt:
 
 Terminated (collision, leaving the arena) is kept apart from truncated (scene.max_steps).
 ``info["state"]`` is the full state s_t the teacher uses; the learner only sees the image.
+``info["shot_lag"]`` is what the UAV could know onboard of how far q_d(t) is ahead of it
+(:class:`orbit_sim.shot.ShotProgress`, from the shot clock and the tracker's heading).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.reference import OrbitReference
 from orbit_sim.rewards import reward_terms
 from orbit_sim.scene import SceneConfig, SceneError, load_scene
+from orbit_sim.shot import ShotProgress
 from orbit_sim.tracker import YawTracker
 from orbit_sim.world import World
 
@@ -109,6 +112,8 @@ class OrbitEnv(gym.Env):
         # The operator frames the subject before the shot starts: heading towards the target.
         tgt = s.target.position
         self.yaw = math.atan2(tgt[1] - self.q[1], tgt[0] - self.q[0])
+        self.shot = ShotProgress(self.reference.omega)
+        self.shot.reset(self.yaw)
         self.a_prev = np.zeros(3)
         self.steps = 0
         self.clamped_steps = 0
@@ -141,6 +146,7 @@ class OrbitEnv(gym.Env):
         collided, q_new, self._distance = swept_collision(
             self.q, integrate(self.q, a_world, s.dt), self.obstacles, s.uav_radius)
         self.yaw, _ = self.tracker.update(self.yaw, self._obs)
+        self.shot.update(self.yaw)
         self.q = q_new
         self.steps += 1
         a_prev, self.a_prev = self.a_prev, a_world
@@ -182,6 +188,7 @@ class OrbitEnv(gym.Env):
             "visible": s_measured >= 0.9 * s_actual,
             "clearance": self._distance - s.uav_radius,
             "radial_error": self.reference.radial_error(self.q),
+            "shot_lag": self.shot.lag(self.t),
             "scan": scan,
             "action_clamped": clamped,
             "collision": False,

@@ -12,7 +12,7 @@ from orbit_mpc.teacher import MPCTeacher, teacher_config
 from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import load_scene
-from orbit_sim.shot import ShotProgress, wrap_angle
+from orbit_sim.shot import wrap_angle
 
 
 @pytest.fixture(scope="module")
@@ -61,20 +61,18 @@ def test_teacher_config_follows_the_scene():
 
 
 @pytest.mark.parametrize("start", [(0.0, 0.0), (0.0, 20.0)])
-def test_shot_progress_follows_the_true_lag_of_an_mpc_orbit(start):
+def test_the_onboard_shot_lag_follows_the_true_lag_of_an_mpc_orbit(start):
     env = OrbitEnv("paper")
     teacher = MPCTeacher.for_scene(env.scene)
     obs, info = env.reset(seed=0, options={"start": start})
-    shot = ShotProgress(env.reference.omega)
-    shot.reset(env.yaw)
+    assert info["shot_lag"] == 0.0
     c, errors, done = env.reference.center, [], False
     while not done:
         obs, _, terminated, truncated, info = env.step(teacher.act(obs, info))
-        shot.update(env.yaw)
         q, q_d = info["state"]["q"], info["state"]["q_d"]
         true = wrap_angle(math.atan2(q_d[1] - c[1], q_d[0] - c[0])
                           - math.atan2(q[1] - c[1], q[0] - c[0]))
-        errors.append(abs(wrap_angle(shot.lag(info["state"]["t"]) - true)))
+        errors.append(abs(wrap_angle(info["shot_lag"] - true)))
         done = terminated or truncated
     env.close()
     # The image tracker's heading trails the bearing by about a step's turn (omega dt = 7.6 deg)

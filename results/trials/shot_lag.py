@@ -3,8 +3,9 @@
 ``orbit imitate --oracle`` (results/imitation) shows the MPC's action is predictable from the
 state to a held-out loss of 0.025 once the phase lag of q_d(t) is known, and only to 0.25
 without it. This trial gives the actor an *onboard* estimate of that lag
-(:class:`orbit_sim.shot.ShotProgress`: omega * t minus the camera heading turned since the
-shot started; the heading is the image tracker's, no ground truth) and trains as usual.
+(``info["shot_lag"]`` of OrbitEnv, :class:`orbit_sim.shot.ShotProgress`: omega * t minus the
+camera heading turned since the shot started; the heading is the image tracker's, no ground
+truth) and trains as usual.
 
 To leave the nets, the buffer and the update untouched, the estimate travels in the image:
 cos and sin of the lag, as two 6x6-pixel grey squares in the top-left corner (sky at the
@@ -28,36 +29,22 @@ import numpy as np
 import orbit_trainer.loop
 from orbit_cli.main import main
 from orbit_sim.env import OrbitEnv
-from orbit_sim.shot import ShotProgress
 
 PATCH = 6
 """Side of each grey square (pixels)."""
 
 
 class ShotLagEnv(OrbitEnv):
-    """OrbitEnv whose image carries the onboard phase-lag estimate in its corner."""
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None,
-              ) -> tuple[np.ndarray, dict[str, Any]]:
-        self._shot: ShotProgress | None = None
-        return super().reset(seed=seed, options=options)
+    """OrbitEnv whose image carries ``info["shot_lag"]`` in its corner."""
 
     def _observe(self, a_prev: np.ndarray, a: np.ndarray, clamped: bool,
                  ) -> tuple[np.ndarray, dict[str, Any]]:
         rgb, info = super()._observe(a_prev, a, clamped)
-        if self._shot is None:  # reset: the shot starts at this heading
-            self._shot = ShotProgress(self.reference.omega)
-            self._shot.reset(self.yaw)
-        else:
-            self._shot.update(self.yaw)
-        lag = self._shot.lag(self.t)
-        info["shot_lag"] = lag
         rgb = rgb.copy()
-        for i, value in enumerate((np.cos(lag), np.sin(lag))):
+        for i, value in enumerate((np.cos(info["shot_lag"]), np.sin(info["shot_lag"]))):
             rgb[:PATCH, i * PATCH:(i + 1) * PATCH] = np.uint8(round(127.5 * (1 + value)))
         self._obs = rgb
         return rgb, info
-
 
 if __name__ == "__main__":
     orbit_trainer.loop.OrbitEnv = ShotLagEnv  # the trainer's env and evaluation env
