@@ -80,7 +80,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                            smooth_episodes=args.smooth_episodes, runs=args.runs, out=args.out,
                            jobs=args.jobs, distill_lambda=args.distill_lambda,
                            learning_starts=args.learning_starts,
-                           normalise_q=args.normalise_q,
+                           normalise_q=args.normalise_q, ou_sigma=args.ou_sigma,
                            install_default=args.install_default)
     walls = {} if args.report_only else run_trainings(cfg)
     result = report(cfg, walls)
@@ -285,6 +285,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--normalise-q", action=argparse.BooleanOptionalAction,
                    default=ExperimentConfig.normalise_q,
                    help="TD3+BC normalisation of -Q in the distilled and smooth runs")
+    x.add_argument("--ou-sigma", type=float, default=ExperimentConfig.ou_sigma,
+                   help="exploration noise of the distilled and smooth runs (the baseline "
+                        "keeps 0.2)")
     x.add_argument("--install-default", action=argparse.BooleanOptionalAction,
                    default=ExperimentConfig.install_default,
                    help="copy the best distilled seed's checkpoint to the default policy")

@@ -252,6 +252,11 @@ class ExperimentConfig:
     normalise_q: bool = True
     """TD3+BC normalisation of the -Q term in the distilled and smooth runs (as in the
     warm-up trials; no effect at λ = 0)."""
+    ou_sigma: float = 0.1
+    """Ornstein-Uhlenbeck noise scale of the distilled and smooth runs. Half of DDPGConfig's
+    0.2: with the teacher to follow, in the noise trials (results/trials) the lower noise kept
+    the learner near the teacher's paths and scored 0.79 against 0.51 at episode 150 over 5
+    seeds. The baseline keeps 0.2, the usual DDPG value: noise is all it explores with."""
     smooth_batch_size: int = 8
     """Sequences per minibatch of the smooth + recurrent run (each trains seq_len steps)."""
     smooth_train_every: int = 2
@@ -266,6 +271,7 @@ class ExperimentConfig:
         common = ("--eval-every", str(self.eval_every),
                   "--learning-starts", str(self.learning_starts))
         lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}",
+               "--ou-sigma", f"{self.ou_sigma:g}",
                *(("--normalise-q",) if self.normalise_q else ()))
         smooth = (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
                   "--batch-size", str(self.smooth_batch_size),

@@ -257,7 +257,8 @@ def run_settings(path: Path) -> str:
     ddpg, policy, train = c["ddpg"], c["policy"], c["train"]
     smooth = train["sigma_smooth"] if train["sigma_smooth"] is not None else "of the scene"
     return (f"λ {ddpg['distill_lambda']:g}, starts {ddpg['learning_starts']}, "
-            f"normalise_q {ddpg.get('normalise_q', False)}, batch {ddpg['batch_size']}, "
+            f"normalise_q {ddpg.get('normalise_q', False)}, OU σ {ddpg['ou_sigma']:g}, "
+            f"batch {ddpg['batch_size']}, "
             f"train_every {ddpg.get('train_every', 1)}, {policy['recurrent']}, "
             f"σ_smooth {smooth}")
 

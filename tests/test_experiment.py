@@ -22,6 +22,8 @@ def test_every_run_gets_the_shared_options_and_the_longest_starts_first():
         assert ("--baseline" in s.args) == (s.name == "baseline")
         assert ("--normalise-q" in s.args) == (s.name != "baseline")
         assert ("--recurrent" in s.args) == (s.name == "smooth")
+        sigma = s.args[s.args.index("--ou-sigma") + 1] if "--ou-sigma" in s.args else None
+        assert sigma == (None if s.name == "baseline" else "0.1")  # the baseline keeps 0.2
     assert "--normalise-q" not in " ".join(
         a for s in ExperimentConfig(normalise_q=False).specs() for a in s.args)
     assert [s.name for s in ExperimentConfig(smooth_episodes=0, seeds=(0,)).specs()] == [
