@@ -202,7 +202,7 @@ class ReplayBuffer:
         first stored step (at a true episode start the zero initial state is exact).
         With `from_start`, every window starts at its episode's first stored step (episodes
         drawn in proportion to their length), `burn_in` is ignored, all of its first
-        `seq_len` steps are trained, and the window is cut to the longest episode drawn.
+        `seq_len` steps are trained, and the windows are cut to the longest of them.
         """
         if seq_len < 1 or burn_in < 0:
             raise ValueError(f"need seq_len >= 1 and burn_in >= 0, got {seq_len}, {burn_in}")
@@ -215,16 +215,17 @@ class ReplayBuffer:
             return np.cumprod(ok, axis=1).sum(axis=1)
 
         if from_start:
-            b = np.zeros(batch_size, dtype=np.int64)  # stored steps before t0 in its episode
+            before = np.zeros(batch_size, dtype=np.int64)  # t0's episode's steps before t0
             active = np.ones(batch_size, dtype=bool)
             while active.any():  # look back in chunks until every episode's start is found
-                chunk = min(_LOOK_BACK, n - 1 - int(b.max()))
-                run = same_episode_run(((t0 - b)[:, None] - np.arange(1, chunk + 1)) % n)
-                b += np.where(active, run, 0)
-                active &= (run == chunk) & (b < n - 1)
-            start = (t0 - b)[:, None]
+                chunk = min(_LOOK_BACK, n - 1 - int(before[active].max()))
+                run = same_episode_run(((t0 - before)[:, None] - np.arange(1, chunk + 1)) % n)
+                before += np.where(active, run, 0)
+                active &= (run == chunk) & (before < n - 1)
+            start = (t0 - before)[:, None]
             k = same_episode_run((start + np.arange(seq_len)) % n)[:, None]
-            b, length = np.zeros(batch_size, dtype=np.int64), int(k.max())
+            b = np.zeros(batch_size, dtype=np.int64)  # no burn-in: train from the first step
+            length = int(k.max())
         else:
             back = (t0[:, None] - np.arange(1, burn_in + 1)) % n
             b = same_episode_run(back) if burn_in else np.zeros(batch_size, dtype=np.int64)

@@ -166,14 +166,14 @@ def test_sequences_never_cross_episodes(capacity: int, max_len: int) -> None:
 
 
 @pytest.mark.parametrize(("capacity", "max_len", "seq_len"),
-                         [(60, 12, 20), (400, 30, 10), (1000, 200, 150)])
+                         [(60, 12, 20), (400, 30, 10), (1000, 200, 150), (50, 600, 80)])
 def test_sequences_from_start_train_the_whole_history(capacity: int, max_len: int,
                                                       seq_len: int) -> None:
     buf = ReplayBuffer(capacity, SHAPE, seed=3)
-    ref = fill(buf, 600, max_len, seed=4)  # episodes of up to 200 steps: several look-backs
+    ref = fill(buf, 600, max_len, seed=4)  # long episodes: several look-backs, or the whole ring
     oldest = len(ref) - len(buf)
     b = buf.sample_sequences(200, seq_len, burn_in=5, from_start=True)
-    trained = []
+    trained, longest = [], 0
     for row in range(200):
         steps = b.actions[row, :, 0].long().tolist()
         s0 = steps[0]
@@ -186,9 +186,9 @@ def test_sequences_from_start_train_the_whole_history(capacity: int, max_len: in
             assert fid(b.obs[row, i].numpy()) == ref[s0 + i]["obs"]
             assert fid(b.obs[row, i + 1].numpy()) == ref[s0 + i]["next"]
         trained.append(len(on))
+        longest = max(longest, stored)
     assert b.mask.shape[1] == max(trained) and b.obs.shape[1] == max(trained) + 1
-    assert max(trained) == seq_len or max_len < seq_len
-    assert min(trained) < max(trained)
+    assert max(trained) == min(seq_len, longest)
 
 
 def test_ou_noise_statistics_and_state() -> None:

@@ -1,10 +1,11 @@
 """Print the trials' evaluation tables (mean score over the two paper starts, by episode).
 
-Run from the repository root: ``python results/trials/table.py``. Compares the committed
-experiment's distilled runs of seeds 0-2 (``results/paper/logs/distilled/seed*``: updates
-from step 250, Q normalisation) with the ``orbit train`` defaults on the same seeds
-(``results/trials/default_seed*``: updates from step 1000, no normalisation) and the single
-Q-normalisation trial (``norm``, seed 0).
+Run from the repository root: ``python results/trials/table.py``. The first table compares
+the sigma 0.2 experiment's distilled runs of seeds 0-2 (``experiment_sigma02/distilled``:
+updates from step 250, Q normalisation) with the ``orbit train`` defaults on the same seeds
+(``default_seed*``: updates from step 1000, no normalisation) and the single
+Q-normalisation trial (``norm``, seed 0). The second compares the exploration noise, memory
+and phase-lag trials over 150 episodes; the third gives each of those runs per start.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import statistics
 from pathlib import Path
 
 HERE = Path(__file__).parent
-PAPER_LOGS = HERE.parent / "paper" / "logs" / "distilled"
+PAPER_LOGS = HERE / "experiment_sigma02" / "distilled"
 SEEDS = (0, 1, 2)
 """The seeds both configurations were run with."""
 CONFIGS = {
@@ -22,6 +23,24 @@ CONFIGS = {
     "defaults (start 1000)": [HERE / f"default_seed{s}" / "eval.csv" for s in SEEDS],
     "normalise-q, start 1000": [HERE / "norm" / "eval.csv"],
 }
+ALL_SEEDS = (0, 1, 2, 3, 4)
+NOISE_AND_MEMORY = {
+    "feed-forward, σ 0.2 (the σ 0.2 experiment)":
+        [PAPER_LOGS / f"seed{s}" / "eval.csv" for s in ALL_SEEDS],
+    "feed-forward, σ 0.1": [HERE / f"sigma01_seed{s}" / "eval.csv" for s in ALL_SEEDS],
+    "GRU + smoothness, 16-step windows, σ 0.2 (the σ 0.2 experiment)":
+        [HERE / "experiment_sigma02" / "smooth" / f"seed{s}" / "eval.csv" for s in ALL_SEEDS],
+    "GRU, 16-step windows, σ 0.2": [HERE / f"gru_nosmooth_seed{s}" / "eval.csv"
+                                     for s in ALL_SEEDS],
+    "GRU, windows from the start, σ 0.2": [HERE / f"gru_from_start_seed{s}" / "eval.csv"
+                                            for s in ALL_SEEDS],
+    "GRU, windows from the start, σ 0.1": [HERE / f"gru_from_start_sigma01_seed{s}" /
+                                            "eval.csv" for s in ALL_SEEDS],
+    "feed-forward + phase-lag patch, σ 0.1": [HERE / f"shot_lag_seed{s}" / "eval.csv"
+                                               for s in ALL_SEEDS],
+}
+MPC_SCORE = 1.25
+"""The MPC's mean reward from either paper start (1.250 and 1.245), rounded."""
 
 
 def scores(path: Path) -> dict[int, float]:
@@ -42,13 +61,49 @@ def cell(values: list[float]) -> str:
     return f"{statistics.mean(values):.2f} ± {statistics.pstdev(values):.2f}"
 
 
-def main() -> None:
-    runs = {name: [scores(p) for p in paths if p.exists()] for name, paths in CONFIGS.items()}
+def per_start(path: Path) -> dict[int, dict[str, float]]:
+    """Episode -> start -> mean reward."""
+    out: dict[int, dict[str, float]] = {}
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            out.setdefault(int(row["episode"]), {})[row["start"]] = float(row["mean_reward"])
+    return out
+
+
+def by_episode(configs: dict[str, list[Path]], last: int) -> None:
+    """One row per evaluation episode, one column per configuration."""
+    runs = {name: [scores(p) for p in paths if p.exists()] for name, paths in configs.items()}
     print("| episode | " + " | ".join(f"{n} ({len(r)} seeds)" for n, r in runs.items()) + " |")
     print("| --- |" + " --- |" * len(runs))
-    for episode in range(10, 201, 10):
+    for episode in range(10, last + 1, 10):
         cells = [cell([s[episode] for s in seeds if episode in s]) for seeds in runs.values()]
         print(f"| {episode} | " + " | ".join(cells) + " |")
+
+
+def runs_per_start(configs: dict[str, list[Path]]) -> None:
+    """Each run from each start at episodes 100 and 150, and its first evaluation at the
+    MPC's level from both starts."""
+    print("| configuration | seed | [0, 0] / [0, 20] at 100 | at 150 | first episode >= "
+          f"{MPC_SCORE} from both |")
+    print("| --- | --- | --- | --- | --- |")
+    for name, paths in configs.items():
+        for path in paths:
+            if not path.exists():
+                continue
+            ev = per_start(path)
+            first = next((e for e, v in sorted(ev.items()) if min(v.values()) >= MPC_SCORE), None)
+            cells = ["–" if e not in ev else " / ".join(f"{v:.2f}" for v in ev[e].values())
+                     for e in (100, 150)]
+            print(f"| {name} | {path.parent.name.rsplit('seed', 1)[1]} | {cells[0]} | "
+                  f"{cells[1]} | {first or 'none'} |")
+
+
+def main() -> None:
+    by_episode(CONFIGS, 200)
+    print()
+    by_episode(NOISE_AND_MEMORY, 150)
+    print()
+    runs_per_start(NOISE_AND_MEMORY)
 
 
 if __name__ == "__main__":
