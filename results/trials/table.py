@@ -11,6 +11,7 @@ and phase-lag trials over 150 episodes; the third gives each of those runs per s
 from __future__ import annotations
 
 import csv
+import json
 import statistics
 from pathlib import Path
 
@@ -39,8 +40,8 @@ NOISE_AND_MEMORY = {
     "feed-forward + phase-lag patch, σ 0.1": [HERE / f"shot_lag_seed{s}" / "eval.csv"
                                                for s in ALL_SEEDS],
 }
-MPC_SCORE = 1.25
-"""The MPC's mean reward from either paper start (1.250 and 1.245), rounded."""
+PAPER_RESULTS = HERE.parent / "paper" / "results.json"
+"""The experiment's report: the MPC's mean reward per start (Table I) comes from it."""
 
 
 def scores(path: Path) -> dict[int, float]:
@@ -83,15 +84,18 @@ def by_episode(configs: dict[str, list[Path]], last: int) -> None:
 def runs_per_start(configs: dict[str, list[Path]]) -> None:
     """Each run from each start at episodes 100 and 150, and its first evaluation at the
     MPC's level from both starts."""
-    print("| configuration | seed | [0, 0] / [0, 20] at 100 | at 150 | first episode >= "
-          f"{MPC_SCORE} from both |")
+    mpc = {start: v["mean_reward"][0]
+           for start, v in json.loads(PAPER_RESULTS.read_text())["summary"]["mpc"].items()}
+    print("| configuration | seed | [0, 0] / [0, 20] at 100 | at 150 | first episode >= the "
+          f"MPC ({' / '.join(f'{v:.3f}' for v in mpc.values())}) from both |")
     print("| --- | --- | --- | --- | --- |")
     for name, paths in configs.items():
         for path in paths:
             if not path.exists():
                 continue
             ev = per_start(path)
-            first = next((e for e, v in sorted(ev.items()) if min(v.values()) >= MPC_SCORE), None)
+            first = next((e for e, v in sorted(ev.items())
+                          if all(v[start] >= m for start, m in mpc.items())), None)
             cells = ["–" if e not in ev else " / ".join(f"{v:.2f}" for v in ev[e].values())
                      for e in (100, 150)]
             print(f"| {name} | {path.parent.name.rsplit('seed', 1)[1]} | {cells[0]} | "
