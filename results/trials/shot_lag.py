@@ -12,11 +12,13 @@ cos and sin of the lag, as two 6x6-pixel grey squares in the top-left corner (sk
 camera's -12 degree pitch), in training and evaluation alike. That is a test of sufficiency,
 not a deployable input: a policy trained this way needs the same patch onboard.
 
-Usage (the arguments of ``orbit train``), from the repository root::
+Usage (the arguments of ``orbit train`` and ``orbit eval``), from the repository root::
 
     python results/trials/shot_lag.py train --scene paper --episodes 150 --seed 0 \\
         --eval-every 10 --learning-starts 250 --normalise-q --ou-sigma 0.1 \\
         --out runs/trials/shot_lag_seed0
+    python results/trials/shot_lag.py eval --controller policy --start 0,0 \\
+        --checkpoint runs/trials/shot_lag_seed0/last.safetensors
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+import orbit_sim.env
 import orbit_trainer.loop
 from orbit_cli.main import main
 from orbit_sim.env import OrbitEnv
@@ -48,4 +51,5 @@ class ShotLagEnv(OrbitEnv):
 
 if __name__ == "__main__":
     orbit_trainer.loop.OrbitEnv = ShotLagEnv  # the trainer's env and evaluation env
+    orbit_sim.env.OrbitEnv = ShotLagEnv  # what `orbit eval` builds
     sys.exit(main(sys.argv[1:]))
