@@ -34,6 +34,7 @@ from orbit_policy.nets import Actor
 from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import EpisodeResult
 from orbit_sim.scene import load_scene
+from orbit_sim.tracker import wrap_angle
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import DDPGConfig, integer
 from orbit_trainer.experiment import eval_controller
@@ -293,10 +294,6 @@ def probe(cfg: ImitationConfig, progress: bool = True) -> dict[str, Any]:
     return report
 
 
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
 def _unit(angle: float) -> list[float]:
     return [math.cos(angle), math.sin(angle)]
 
@@ -318,12 +315,12 @@ def state_features(info: dict[str, Any], center: np.ndarray, previous_action: np
     return {
         "range": [math.hypot(q[0] - center[0], q[1] - center[1])],
         "altitude": [float(q[2])],
-        "heading_error": _unit(_wrap(math.atan2(target[1] - q[1], target[0] - q[0])
+        "heading_error": _unit(wrap_angle(math.atan2(target[1] - q[1], target[0] - q[0])
                                      - st["yaw"])),
         "bearing": _unit(bearing),
         "previous_action": [float(a) for a in previous_action],
         "step": [st["step"] / max_steps],
-        "phase_lag": _unit(_wrap(ref_bearing - bearing)),
+        "phase_lag": _unit(wrap_angle(ref_bearing - bearing)),
     }
 
 

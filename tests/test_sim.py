@@ -32,8 +32,8 @@ from orbit_sim.scene import (
     load_scene,
     scene_from_dict,
 )
-from orbit_sim.shot import ShotProgress, wrap_angle
-from orbit_sim.tracker import YawTracker
+from orbit_sim.shot import ShotProgress
+from orbit_sim.tracker import YawTracker, wrap_angle
 from orbit_sim.world import World
 
 

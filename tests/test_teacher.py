@@ -12,7 +12,7 @@ from orbit_mpc.teacher import MPCTeacher, teacher_config
 from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import load_scene
-from orbit_sim.shot import wrap_angle
+from orbit_sim.tracker import wrap_angle
 
 
 @pytest.fixture(scope="module")
