@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from orbit_mpc.teacher import MPCTeacher
 from orbit_policy.checkpoint import load_policy, save_policy
+from orbit_policy.config import PolicyConfig
 from orbit_policy.controller import PolicyController
 from orbit_policy.nets import Actor
 from orbit_sim.env import OrbitEnv
@@ -337,8 +338,9 @@ ORACLE_INPUTS = {
 """Feature sets of ``--oracle``, each a tuple of :func:`state_features` keys."""
 
 
-def collect_labelled_states(actor: Actor, policy_cfg: Any, ddpg: DDPGConfig, scene_name: str,
-                            episodes: int, seed: int) -> tuple[dict[str, np.ndarray], dict]:
+def collect_labelled_states(actor: Actor, policy_cfg: PolicyConfig, ddpg: DDPGConfig,
+                            scene_name: str, episodes: int, seed: int,
+                            ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Fly ``episodes`` training-like episodes (random starts, the actor plus its run's OU
     noise), label each state by the MPC; per-step features, a_MPC / limits and episode ids."""
     env = OrbitEnv(load_scene(scene_name))
