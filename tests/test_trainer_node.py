@@ -269,12 +269,18 @@ def test_train_profile_learns_what_the_in_process_loop_learns(tmp_path: Path, pr
     assert stamps == [j * T for j in range(n)] and buf.size >= n
     final = [info[ns]["terminated"] or info[ns]["truncated"] for ns in stamps]
     assert buf.valid[:n].tolist() == [not f for f in final]
-    for j in np.flatnonzero(buf.valid[:n]):
+    valid = np.flatnonzero(buf.valid[:n])
+    # This test's own subscription to the teacher may match it after its first messages (the
+    # sim's start-up barrier waits for the graph's subscribers, not for this observer's).
+    missed = [int(j) for j in valid if j * T not in teacher]
+    assert missed == [int(j) for j in valid[:len(missed)]] and len(missed) <= 3, missed
+    for j in valid:
         nxt = info[(j + 1) * T]
         assert buf.rewards[j] == np.float32(codecs.decode_reward(rewards[(j + 1) * T])["total"])
-        np.testing.assert_array_equal(buf.mpc_actions[j],
-                                      codecs.decode_twist_stamped(teacher[j * T]).astype(
-                                          np.float32))
+        if j * T in teacher:
+            np.testing.assert_array_equal(buf.mpc_actions[j],
+                                          codecs.decode_twist_stamped(teacher[j * T]).astype(
+                                              np.float32))
         assert (buf.terminated[j], buf.truncated[j]) == (nxt["terminated"], nxt["truncated"])
 
     ref, ref_updates = in_process_buffer(scene, tmp_path / "in_process")
