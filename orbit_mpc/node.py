@@ -4,8 +4,10 @@ For step k it joins, by exact stamp ``t_k`` (int ns), the odometry (q; yaw = bas
 the camera heading; a_prev = the odom twist, the world velocity executed into step k), the
 reference horizon (q_ref) and the step info (episode and step index). The bounding spheres
 come from the latched obstacles of the episode, stamped with its first step ``t_k - k * T``.
-Arrival order does not matter; a complete step is solved once (a stamp answered before is
-ignored, e.g. a lockstep re-publication), and the warm start is dropped at every new episode.
+Arrival order does not matter; a complete step is solved once, and the warm start is dropped
+at every new episode. A step published again (lockstep re-publication: the sim got no command)
+is not solved again, but its answer is re-sent on ``/teacher/cmd_vel``: the first one may have
+gone out before a subscriber had matched, and consumers keep the first answer per stamp.
 
 The MPC is ``MPCTeacher.for_scene`` of parameter ``scene`` (the same teacher as ``orbit eval``;
 keep it equal to the sim's scene); every MPCConfig field is a parameter with that default.
@@ -23,6 +25,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry, Path
 from visualization_msgs.msg import MarkerArray
 
@@ -82,6 +85,7 @@ class TeacherNode(OrbitNode):
         self.pending: OrderedDict[int, dict[str, Any]] = OrderedDict()
         self.spheres: OrderedDict[int, np.ndarray] = OrderedDict()
         self.answered = -1
+        self.answer: TwistStamped | None = None
         self.episode: int | None = None
         self.solve_ms: list[float] = []
         self.fallbacks = 0
@@ -124,6 +128,8 @@ class TeacherNode(OrbitNode):
             self.reject(part, exc)
             return
         if ns == self.answered:
+            if part == "info" and self.answer is not None:
+                self.teacher_pub.publish(self.answer)
             return
         self.pending.setdefault(ns, {})[part] = value
         while len(self.pending) > MAX_PENDING:
@@ -159,7 +165,8 @@ class TeacherNode(OrbitNode):
         action = self.teacher.act(None, {"state": state})
         if self.cmd_pub is not None:
             self.cmd_pub.publish(codecs.encode_twist(action))
-        self.teacher_pub.publish(codecs.encode_twist_stamped(action, ns))
+        self.answer = codecs.encode_twist_stamped(action, ns)
+        self.teacher_pub.publish(self.answer)
         self.answered = ns
         self.report(ns, 1e3 * (time.perf_counter() - t0))
 

@@ -383,3 +383,33 @@ def test_sigterm_shutdown_of_a_flying_teacher_sends_a_final_zero(procs, ros) -> 
     assert code == 0, out
     assert [m for _, m in cmd_sub] and all(is_zero(m) for _, m in cmd_sub), "no final zero"
     assert procs.leftovers() == []
+
+
+def test_teacher_resends_its_answer_to_a_step_published_again(procs, ros) -> None:
+    """A lockstep re-publication gets the first answer again, without a second solve: the
+    first one may have gone out before the consumer's subscription had matched."""
+    state = OrbitEnv("paper").reset(seed=0)[1]["state"]
+    step = [("obstacles", codecs.encode_obstacles(np.zeros((0, 7)), state["spheres"], 0)),
+            ("odom", codecs.encode_odom(state["q"], state["yaw"], state["a_prev"], 0)),
+            ("reference_path", codecs.encode_reference_path(state["q_ref"], 0)),
+            ("step_info", codecs.encode_step_info({"episode": 0, "step": 0}, 0))]
+    pubs = {role: ros.node.create_publisher(TOPICS[role].msg_type, TOPICS[role].name,
+                                            TOPICS[role].qos) for role, _ in step}
+    answers = record(ros, TwistStamped, "/teacher/cmd_vel", TOPICS["teacher_cmd_vel"].qos)
+    stats = record(ros, DiagnosticArray, "/teacher/stats", TOPICS["step_info"].qos)
+    teacher = procs.node("orbit_mpc.node")
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
+                          and ros.node.count_publishers("/teacher/stats") > 0,
+                          START_TIMEOUT), procs.output(teacher)
+    ros.spin_for(1.0)
+    for n in range(2):
+        for role, msg in step:
+            pubs[role].publish(msg)
+        assert ros.spin_until(lambda n=n: len(answers) > n, 15.0), procs.output(teacher)
+    ros.spin_for(0.5)
+    assert [codecs.stamp_ns(m) for _, m in answers] == [0, 0]
+    np.testing.assert_array_equal(codecs.decode_twist_stamped(answers[0][1]),
+                                  codecs.decode_twist_stamped(answers[1][1]))
+    assert len(stats) == 1, "the step published again was solved again"
+    teacher.send_signal(signal.SIGTERM)
+    assert procs.wait(teacher, 15)[0] == 0
