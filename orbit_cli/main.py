@@ -59,7 +59,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       train_every=args.train_every, seq_len=args.seq_len,
                       burn_in=args.burn_in, from_start=args.from_start,
                       ou_sigma=args.ou_sigma, grad_clip=args.grad_clip)
-    policy = PolicyConfig(trunk=args.trunk, recurrent=args.recurrent)
+    policy = PolicyConfig(trunk=args.trunk, recurrent=args.recurrent, shot_lag=args.shot_lag)
     trainer = Trainer(train, ddpg, policy)
     if args.from_bag:
         code = bag.prefill_trainer(trainer, args.from_bag, require_mpc=not args.baseline)
@@ -77,7 +77,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     cfg = ExperimentConfig(scene=args.scene, seeds=tuple(args.seeds),
                            distilled_episodes=args.distilled_episodes,
                            baseline_episodes=args.baseline_episodes,
-                           smooth_episodes=args.smooth_episodes, runs=args.runs, out=args.out,
+                           smooth_episodes=args.smooth_episodes, lag_episodes=args.lag_episodes,
+                           runs=args.runs, out=args.out,
                            jobs=args.jobs, distill_lambda=args.distill_lambda,
                            learning_starts=args.learning_starts,
                            normalise_q=args.normalise_q, ou_sigma=args.ou_sigma,
@@ -236,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="divide the -Q term of eq. 7 by mean |Q| (TD3+BC)")
     t.add_argument("--recurrent", choices=["none", "gru", "lstm"], default=PolicyConfig.recurrent)
     t.add_argument("--trunk", choices=["small", "nature"], default=PolicyConfig.trunk)
+    t.add_argument("--shot-lag", action="store_true",
+                   help="feed the onboard shot-lag estimate to the nets beside the image")
     t.add_argument("--sigma-smooth", type=float, default=TrainConfig.sigma_smooth,
                    help="override σ_smooth of eq. 14 (the smooth run uses 0.2)")
     t.add_argument("--jitter", type=float, default=TrainConfig.jitter,
@@ -275,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--distilled-episodes", type=int, default=ExperimentConfig.distilled_episodes)
     x.add_argument("--baseline-episodes", type=int, default=ExperimentConfig.baseline_episodes)
     x.add_argument("--smooth-episodes", type=int, default=ExperimentConfig.smooth_episodes)
+    x.add_argument("--lag-episodes", type=int, default=ExperimentConfig.lag_episodes,
+                   help="distilled runs with the shot-lag input (0 skips them)")
     x.add_argument("--runs", default=ExperimentConfig.runs)
     x.add_argument("--out", default=ExperimentConfig.out)
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)

@@ -1,27 +1,12 @@
-"""Onboard policy: CNN actor/critic and the checkpoint format. Depends on torch only."""
+"""orbit_policy: the onboard policy (depends on torch and numpy only).
 
-from orbit_policy.checkpoint import (
-    CheckpointError,
-    atomic_write,
-    load_policy,
-    load_training_state,
-    save_policy,
-    save_training_state,
-)
-from orbit_policy.config import PolicyConfig
-from orbit_policy.nets import Actor, Critic, Encoder, Hidden, count_parameters
+* :mod:`orbit_policy.config` - :class:`PolicyConfig`, the architecture;
+* :mod:`orbit_policy.nets` - the CNN actor and critic;
+* :mod:`orbit_policy.checkpoint` - policy files and training states;
+* :mod:`orbit_policy.controller` - the actor as a controller (``orbit eval``, the node);
+* :mod:`orbit_policy.export` - ONNX and TorchScript artifacts;
+* :mod:`orbit_policy.shot` - the onboard shot-lag estimate (standard library only).
 
-__all__ = [
-    "Actor",
-    "CheckpointError",
-    "Critic",
-    "Encoder",
-    "Hidden",
-    "PolicyConfig",
-    "atomic_write",
-    "count_parameters",
-    "load_policy",
-    "load_training_state",
-    "save_policy",
-    "save_training_state",
-]
+The package imports nothing by itself, so that the simulator can use :mod:`orbit_policy.shot`
+without loading torch.
+"""

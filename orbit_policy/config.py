@@ -34,6 +34,10 @@ class PolicyConfig:
     """Share one conv trunk between actor and critic (trained by the critic only, as in DrQ).
     Default: separate trunks of identical architecture (paper V)."""
 
+    shot_lag: bool = False
+    """Also feed the onboard shot-lag estimate (rad, :mod:`orbit_policy.shot`), as its cosine
+    and sine beside the image features, to both heads. Default: the image is the only input."""
+
     def __post_init__(self) -> None:
         if self.trunk not in TRUNKS:
             raise ValueError(f"trunk must be one of {TRUNKS}, got {self.trunk!r}")
@@ -56,8 +60,9 @@ class PolicyConfig:
             raise ValueError(
                 f"image_size must be an int >= {MIN_IMAGE_SIZE}, got {self.image_size!r}"
             )
-        if not isinstance(self.shared_encoder, bool):
-            raise ValueError(f"shared_encoder must be a bool, got {self.shared_encoder!r}")
+        for name in ("shared_encoder", "shot_lag"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (action_high as a list)."""

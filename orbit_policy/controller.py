@@ -1,4 +1,5 @@
-"""The trained actor as a controller: one camera image in, one base_link velocity out.
+"""The trained actor as a controller: one camera image (and, for a policy with ``shot_lag``,
+the shot-lag estimate ``info["shot_lag"]``, rad) in, one base_link velocity out.
 
 Onboard code: it imports torch, numpy and orbit_policy only (no simulator, MPC or trainer), so
 the inference node and ``orbit eval --controller policy`` run the same code.
@@ -22,6 +23,16 @@ if TYPE_CHECKING:
 
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "default.safetensors"
 """The committed policy, used when no checkpoint is named."""
+
+
+def shot_lag_of(cfg: PolicyConfig, info: dict[str, Any] | None) -> float | None:
+    """The shot lag (rad) a policy of ``cfg`` needs from ``info``; None if it takes none."""
+    if not cfg.shot_lag:
+        return None
+    lag = (info or {}).get("shot_lag")
+    if isinstance(lag, bool) or not isinstance(lag, (int, float)) or not np.isfinite(lag):
+        raise ValueError(f"this policy needs info['shot_lag'] as a finite angle, got {lag!r}")
+    return float(lag)
 
 
 def check_image(obs: np.ndarray, size: int) -> np.ndarray:
@@ -62,13 +73,15 @@ class PolicyController:
         self._hidden = None
 
     def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
-        """The action (3,) in m/s, base_link, for one uint8 RGB image ``(S, S, 3)``."""
-        del info
+        """The action (3,) in m/s, base_link, for one uint8 RGB image ``(S, S, 3)`` (and
+        ``info["shot_lag"]`` where the policy takes it)."""
+        lag = shot_lag_of(self.cfg, info)
         img = check_image(obs, self.cfg.image_size)
         if not img.flags.writeable or not img.flags.c_contiguous:
             img = np.array(img, copy=True)
+        lag_t = None if lag is None else torch.tensor([lag], dtype=torch.float32)
         with torch.no_grad():
-            action, self._hidden = self.actor(torch.from_numpy(img)[None], self._hidden)
+            action, self._hidden = self.actor(torch.from_numpy(img)[None], self._hidden, lag_t)
         return action[0].numpy().astype(np.float64)
 
 

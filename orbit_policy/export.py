@@ -2,7 +2,9 @@
 
 An artifact takes the camera image exactly as the policy node decodes it, uint8 ``(1, S, S, 3)``
 (input ``image``), with the conversion to float and the normalisation baked in, and returns the
-action ``(1, 3)`` in m/s, base_link (output ``action``). A recurrent actor carries its state
+action ``(1, 3)`` in m/s, base_link (output ``action``). A policy with ``shot_lag`` takes the
+shot-lag estimate as a second input ``shot_lag``, float32 ``(1,)`` in rad. A recurrent actor
+carries its state
 explicitly: GRU inputs ``h_in`` and outputs ``h_out``, LSTM also ``c_in``/``c_out``, each
 ``(1, 1, hidden)``, zeros at the start of an episode.
 
@@ -30,7 +32,7 @@ from torch import Tensor, nn
 
 from orbit_policy.checkpoint import atomic_write, load_policy
 from orbit_policy.config import PolicyConfig
-from orbit_policy.controller import check_image
+from orbit_policy.controller import check_image, shot_lag_of
 from orbit_policy.nets import Actor
 
 FORMATS = ("torchscript", "onnx")
@@ -40,7 +42,8 @@ ONNX_OPSET = 17
 STATE_NAMES = {"none": (), "gru": ("h",), "lstm": ("h", "c")}
 """Names of the explicit recurrent state tensors per recurrent layer kind."""
 
-Runner = Callable[[np.ndarray, list[np.ndarray]], tuple[np.ndarray, list[np.ndarray]]]
+Runner = Callable[[list[np.ndarray], list[np.ndarray]], tuple[np.ndarray, list[np.ndarray]]]
+"""(inputs: the image and, with shot_lag, the lag; recurrent state) -> (action, state)."""
 
 
 class ExportError(Exception):
@@ -48,15 +51,18 @@ class ExportError(Exception):
 
 
 class Exportable(nn.Module):
-    """The actor as a pure function: (image, *state) -> action or (action, *state_out)."""
+    """The actor as a pure function: (image, [shot_lag,] *state) -> action or
+    (action, *state_out)."""
 
     def __init__(self, actor: Actor) -> None:
         super().__init__()
         self.actor = actor.eval()
+        self.lag_input = actor.cfg.shot_lag
 
-    def forward(self, image: Tensor, *state: Tensor) -> Tensor | tuple[Tensor, ...]:
+    def forward(self, image: Tensor, *rest: Tensor) -> Tensor | tuple[Tensor, ...]:
+        lag, state = (rest[0], rest[1:]) if self.lag_input else (None, rest)
         hidden = None if not state else state[0] if len(state) == 1 else (state[0], state[1])
-        action, hidden = self.actor(image, hidden)
+        action, hidden = self.actor(image, hidden, lag)
         if hidden is None:
             return action
         return (action, hidden) if isinstance(hidden, Tensor) else (action, *hidden)
@@ -76,6 +82,17 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
+def input_names(cfg: PolicyConfig) -> list[str]:
+    """The artifact's inputs in order: image, shot_lag (if the policy takes it), state."""
+    return ["image", *(["shot_lag"] if cfg.shot_lag else []),
+            *(f"{n}_in" for n in STATE_NAMES[cfg.recurrent])]
+
+
+def inputs_of(cfg: PolicyConfig, image: np.ndarray, lag: float | None) -> list[np.ndarray]:
+    """The non-state inputs of one step: the (1, S, S, 3) image and, with shot_lag, (1,) lag."""
+    return [image, *([np.array([lag], np.float32)] if cfg.shot_lag else [])]
+
+
 def zero_state(cfg: PolicyConfig) -> list[np.ndarray]:
     """The initial recurrent state of an artifact (empty without a recurrent layer)."""
     return [np.zeros((1, 1, cfg.hidden), np.float32) for _ in STATE_NAMES[cfg.recurrent]]
@@ -85,6 +102,7 @@ def _write(module: Exportable, cfg: PolicyConfig, fmt: str, out: Path) -> None:
     s = cfg.image_size
     names = STATE_NAMES[cfg.recurrent]
     example = (torch.zeros(1, s, s, 3, dtype=torch.uint8),
+               *([torch.zeros(1)] if cfg.shot_lag else []),
                *(torch.from_numpy(z) for z in zero_state(cfg)))
     with warnings.catch_warnings(), torch.no_grad():
         # the encoder's shape checks are constants for the traced fixed shape; the TorchScript
@@ -100,7 +118,7 @@ def _write(module: Exportable, cfg: PolicyConfig, fmt: str, out: Path) -> None:
         else:
             tmp = out.with_name(f".{out.name}.export")
             torch.onnx.export(module, example, str(tmp), dynamo=False, opset_version=ONNX_OPSET,
-                              input_names=["image", *(f"{n}_in" for n in names)],
+                              input_names=input_names(cfg),
                               output_names=["action", *(f"{n}_out" for n in names)])
             os.replace(tmp, out)
 
@@ -110,18 +128,19 @@ def _torchscript_runner(path: Path, threads: int | None) -> Runner:
         torch.set_num_threads(threads)
     module = torch.jit.load(str(path), map_location="cpu").eval()
 
-    def run(image: np.ndarray, state: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
-        if not image.flags.writeable or not image.flags.c_contiguous:
-            image = np.array(image, copy=True)
+    def run(inputs: list[np.ndarray], state: list[np.ndarray],
+            ) -> tuple[np.ndarray, list[np.ndarray]]:
+        inputs = [x if x.flags.writeable and x.flags.c_contiguous else np.array(x, copy=True)
+                  for x in inputs]
         with torch.inference_mode():
-            out = module(torch.from_numpy(image), *(torch.from_numpy(x) for x in state))
+            out = module(*(torch.from_numpy(x) for x in (*inputs, *state)))
         outs = (out,) if isinstance(out, Tensor) else out
         return outs[0].numpy(), [x.numpy() for x in outs[1:]]
 
     return run
 
 
-def _onnx_runner(path: Path, threads: int | None, names: tuple[str, ...]) -> Runner:
+def _onnx_runner(path: Path, threads: int | None, names: list[str]) -> Runner:
     try:
         import onnxruntime as ort
     except ImportError:
@@ -132,10 +151,10 @@ def _onnx_runner(path: Path, threads: int | None, names: tuple[str, ...]) -> Run
         options.inter_op_num_threads = 1
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    inputs = ["image", *(f"{n}_in" for n in names)]
 
-    def run(image: np.ndarray, state: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
-        outs = session.run(None, dict(zip(inputs, [image, *state], strict=True)))
+    def run(inputs: list[np.ndarray], state: list[np.ndarray],
+            ) -> tuple[np.ndarray, list[np.ndarray]]:
+        outs = session.run(None, dict(zip(names, [*inputs, *state], strict=True)))
         return outs[0], outs[1:]
 
     return run
@@ -144,20 +163,28 @@ def _onnx_runner(path: Path, threads: int | None, names: tuple[str, ...]) -> Run
 def _runner(path: Path, fmt: str, cfg: PolicyConfig, threads: int | None) -> Runner:
     if fmt == "torchscript":
         return _torchscript_runner(path, threads)
-    return _onnx_runner(path, threads, STATE_NAMES[cfg.recurrent])
+    return _onnx_runner(path, threads, input_names(cfg))
+
+
+def check_lags(n: int) -> np.ndarray:
+    """The shot lags the check pairs with its ``n`` images: spread over [-pi, pi]."""
+    return np.linspace(-np.pi, np.pi, n, dtype=np.float32)
 
 
 def max_abs_diff(actor: Actor, run: Runner, images: np.ndarray) -> float:
-    """Largest |artifact - actor| over the actions of ``images`` (N, S, S, 3), run in order
-    as one episode (so a recurrent state is carried the same way in both)."""
+    """Largest |artifact - actor| over the actions of ``images`` (N, S, S, 3) (with
+    :func:`check_lags` for a policy with shot_lag), run in order as one episode (so a
+    recurrent state is carried the same way in both)."""
     cfg = actor.cfg
     state = zero_state(cfg)
     hidden = None
     worst = 0.0
+    images = np.asarray(images, np.uint8)
     with torch.no_grad():
-        for img in np.asarray(images, np.uint8):
-            ref, hidden = actor(torch.from_numpy(np.array(img))[None], hidden)
-            got, state = run(img[None], state)
+        for img, lag in zip(images, check_lags(len(images)), strict=True):
+            lag_t = torch.tensor([lag]) if cfg.shot_lag else None
+            ref, hidden = actor(torch.from_numpy(np.array(img))[None], hidden, lag_t)
+            got, state = run(inputs_of(cfg, img[None], float(lag)), state)
             worst = max(worst, float(np.max(np.abs(got - ref.numpy()))))
     return worst
 
@@ -190,7 +217,8 @@ def export_policy(checkpoint: str | os.PathLike[str], fmt: str, out: str | os.Pa
         "scene": meta.get("scene", {}),
         "source": {"path": str(Path(checkpoint).resolve()), "file_sha256": file_sha256(checkpoint),
                    "weights_sha256": meta.get("sha256")},
-        "inputs": {"image": [1, s, s, 3], **{f"{n}_in": [1, 1, cfg.hidden] for n in names}},
+        "inputs": {"image": [1, s, s, 3], **({"shot_lag": [1]} if cfg.shot_lag else {}),
+                   **{f"{n}_in": [1, 1, cfg.hidden] for n in names}},
         "outputs": {"action": [1, 3], **{f"{n}_out": [1, 1, cfg.hidden] for n in names}},
         "check": {"images": len(images), "source": image_source, "max_abs_diff": diff},
         "torch": torch.__version__,
@@ -232,10 +260,11 @@ class ArtifactController:
         self._state = zero_state(self.cfg)
 
     def act(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
-        """The action (3,) in m/s, base_link, for one uint8 RGB image ``(S, S, 3)``."""
-        del info
+        """The action (3,) in m/s, base_link, for one uint8 RGB image ``(S, S, 3)`` (and
+        ``info["shot_lag"]`` where the policy takes it)."""
+        lag = shot_lag_of(self.cfg, info)
         img = check_image(obs, self.cfg.image_size)
-        action, self._state = self._run(img[None], self._state)
+        action, self._state = self._run(inputs_of(self.cfg, img[None], lag), self._state)
         return action[0].astype(np.float64)
 
 

@@ -4,6 +4,10 @@ Both take the camera image as stored: uint8 RGB, channels last, shape (B, H, W, 
 single steps or (B, T, H, W, 3) for sequences; the conversion to float in [0, 1] happens
 inside the encoder. Every forward returns `(output, hidden)`; for non-recurrent nets the
 hidden state is passed through unchanged (normally None).
+
+With ``PolicyConfig.shot_lag`` both nets also take the shot-lag estimate (rad), shape (B,) or
+(B, T), and its cosine and sine join the (recurrent) image features before the MLP head; the
+argument is ignored otherwise.
 """
 
 from __future__ import annotations
@@ -71,6 +75,19 @@ def _recur(rnn: nn.Module | None, x: Tensor, hidden: Hidden) -> tuple[Tensor, Hi
     return rnn(x, hidden)
 
 
+def _with_lag(cfg: PolicyConfig, features: Tensor, lag: Tensor | None) -> Tensor:
+    """Features, with (cos, sin) of the shot lag appended when the config asks for it."""
+    if not cfg.shot_lag:
+        return features
+    if lag is None:
+        raise ValueError("this policy takes the shot lag as a second input (shot_lag=True)")
+    if tuple(lag.shape) != tuple(features.shape[:-1]):
+        raise ValueError(f"shot lag of shape {tuple(lag.shape)} for features of shape "
+                         f"{tuple(features.shape)}")
+    lag = lag.to(features.dtype)
+    return torch.cat((features, torch.cos(lag)[..., None], torch.sin(lag)[..., None]), dim=-1)
+
+
 def _mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
     mlp = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, out_dim))
     nn.init.uniform_(mlp[-1].weight, -FINAL_INIT, FINAL_INIT)
@@ -79,27 +96,31 @@ def _mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
 
 
 class Actor(nn.Module):
-    """mu(o): trunk -> (GRU/LSTM) -> MLP -> tanh * action_high, velocity in base_link m/s."""
+    """mu(o): trunk -> (GRU/LSTM) -> [+ cos, sin of the lag] -> MLP -> tanh * action_high,
+    a velocity in base_link, m/s."""
 
     def __init__(self, cfg: PolicyConfig, encoder: Encoder | None = None) -> None:
         super().__init__()
         self.cfg = cfg
         self.encoder = encoder if encoder is not None else Encoder(cfg.trunk, cfg.image_size)
         self.rnn = _make_rnn(cfg.recurrent, self.encoder.out_dim, cfg.hidden)
-        self.mlp = _mlp(_feature_dim(self.encoder, self.rnn), cfg.hidden, 3)
+        self.mlp = _mlp(_feature_dim(self.encoder, self.rnn) + 2 * cfg.shot_lag, cfg.hidden, 3)
         self.register_buffer("action_high", torch.tensor(cfg.action_high, dtype=torch.float32))
 
-    def head(self, features: Tensor, hidden: Hidden = None) -> tuple[Tensor, Hidden]:
-        """Action from encoder features (B, F) or (B, T, F)."""
+    def head(self, features: Tensor, hidden: Hidden = None, lag: Tensor | None = None,
+             ) -> tuple[Tensor, Hidden]:
+        """Action from encoder features (B, F) or (B, T, F) (and the lag, (B,) or (B, T))."""
         x, hidden = _recur(self.rnn, features, hidden)
-        return torch.tanh(self.mlp(x)) * self.action_high, hidden
+        return torch.tanh(self.mlp(_with_lag(self.cfg, x, lag))) * self.action_high, hidden
 
-    def forward(self, obs: Tensor, hidden: Hidden = None) -> tuple[Tensor, Hidden]:
-        return self.head(self.encoder(obs), hidden)
+    def forward(self, obs: Tensor, hidden: Hidden = None, lag: Tensor | None = None,
+                ) -> tuple[Tensor, Hidden]:
+        return self.head(self.encoder(obs), hidden, lag)
 
 
 class Critic(nn.Module):
-    """Q(o, a): trunk -> (GRU/LSTM) -> concat a / action_high -> MLP -> scalar.
+    """Q(o, a): trunk -> (GRU/LSTM) -> [+ cos, sin of the lag] -> concat a / action_high ->
+    MLP -> scalar.
 
     The recurrent layer sees observations only, so one pass over a sequence gives the
     history state h_t, and Q(h_t, a) is cheap for any action a (data, mu(o), mu'(o')).
@@ -110,24 +131,29 @@ class Critic(nn.Module):
         self.cfg = cfg
         self.encoder = encoder if encoder is not None else Encoder(cfg.trunk, cfg.image_size)
         self.rnn = _make_rnn(cfg.recurrent, self.encoder.out_dim, cfg.hidden)
-        self.mlp = _mlp(_feature_dim(self.encoder, self.rnn) + 3, cfg.hidden, 1)
+        self.mlp = _mlp(_feature_dim(self.encoder, self.rnn) + 2 * cfg.shot_lag + 3, cfg.hidden, 1)
         self.register_buffer("action_high", torch.tensor(cfg.action_high, dtype=torch.float32))
 
-    def recur(self, encoding: Tensor, hidden: Hidden = None) -> tuple[Tensor, Hidden]:
-        """History features h from encoder output (identity without a recurrent layer)."""
-        return _recur(self.rnn, encoding, hidden)
+    def recur(self, encoding: Tensor, hidden: Hidden = None, lag: Tensor | None = None,
+              ) -> tuple[Tensor, Hidden]:
+        """History features h from encoder output (identity without a recurrent layer), with
+        the lag's cosine and sine appended when the config takes it."""
+        x, hidden = _recur(self.rnn, encoding, hidden)
+        return _with_lag(self.cfg, x, lag), hidden
 
-    def features(self, obs: Tensor, hidden: Hidden = None) -> tuple[Tensor, Hidden]:
+    def features(self, obs: Tensor, hidden: Hidden = None, lag: Tensor | None = None,
+                 ) -> tuple[Tensor, Hidden]:
         """Observation (history) features h, (B, D) or (B, T, D)."""
-        return self.recur(self.encoder(obs), hidden)
+        return self.recur(self.encoder(obs), hidden, lag)
 
     def q_value(self, features: Tensor, action: Tensor) -> Tensor:
         """Q from `features` and an action in m/s; shape (B,) or (B, T)."""
         x = torch.cat((features, action / self.action_high), dim=-1)
         return self.mlp(x).squeeze(-1)
 
-    def forward(self, obs: Tensor, action: Tensor, hidden: Hidden = None) -> tuple[Tensor, Hidden]:
-        h, hidden = self.features(obs, hidden)
+    def forward(self, obs: Tensor, action: Tensor, hidden: Hidden = None,
+                lag: Tensor | None = None) -> tuple[Tensor, Hidden]:
+        h, hidden = self.features(obs, hidden, lag)
         return self.q_value(h, action), hidden
 
 

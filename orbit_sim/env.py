@@ -11,7 +11,7 @@ Step k -> k+1, with T = scene.dt:
 Terminated (collision, leaving the arena) is kept apart from truncated (scene.max_steps).
 ``info["state"]`` is the full state s_t the teacher uses; the learner only sees the image.
 ``info["shot_lag"]`` is what the UAV could know onboard of how far q_d(t) is ahead of it
-(:class:`orbit_sim.shot.ShotProgress`, from the shot clock and the tracker's heading).
+(:class:`orbit_policy.shot.ShotProgress`, from the shot clock and the tracker's heading).
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ import gymnasium as gym
 import numpy as np
 
 from orbit_mpc.frames import base_to_world
+from orbit_policy.shot import ShotProgress
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.reference import OrbitReference
 from orbit_sim.rewards import reward_terms
 from orbit_sim.scene import SceneConfig, SceneError, load_scene
-from orbit_sim.shot import ShotProgress
 from orbit_sim.tracker import YawTracker
 from orbit_sim.world import World
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from orbit_policy.shot import orbit_omega
 from orbit_sim.scene import OrbitSpec
 
 
@@ -32,11 +33,9 @@ class OrbitReference:
     @classmethod
     def from_spec(cls, spec: OrbitSpec, center: np.ndarray, start: np.ndarray) -> OrbitReference:
         """The reference for a shot that starts with the UAV at ``start`` (x, y[, z])."""
-        r = abs(spec.radius)
-        speed = min(spec.speed, math.sqrt(spec.accel_max * r))
-        direction = -1.0 if spec.radius > 0 else 1.0
+        omega = orbit_omega(spec.radius, spec.speed, spec.accel_max)
         phase0 = math.atan2(start[1] - center[1], start[0] - center[0])
-        return cls(np.asarray(center, float), r, spec.altitude, direction * speed / r, phase0)
+        return cls(np.asarray(center, float), abs(spec.radius), spec.altitude, omega, phase0)
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         """q_d(t): (3,) for a scalar t, (len(t), 3) for an array."""

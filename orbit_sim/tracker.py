@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from orbit_policy.shot import wrap_angle
 from orbit_sim.scene import CameraConfig
 
 ORANGE_LO = (120, 30, 0)
@@ -78,7 +79,3 @@ class YawTracker:
         scan = self._last_sign * min(self.cam.scan_rate * self.dt, max_turn)
         return wrap_angle(yaw + scan), False
 
-
-def wrap_angle(a: float) -> float:
-    """Angle in [-pi, pi)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -1,6 +1,7 @@
 """Replay buffer with the extra MPC-action slot of Algorithm 1, storing each image once.
 
-Layout. One ring of `capacity + 1` frame slots. Slot i holds an observation o and, when
+Layout. One ring of `capacity + 1` frame slots. Slot i holds an observation o (the image
+and the onboard shot-lag estimate that came with it, 0 when the run does not use it) and, when
 `valid[i]`, the transition taken from it: (a, a_MPC, r, terminated, truncated). The next
 observation of the transition in slot i is ALWAYS the frame in slot i + 1 (mod size):
 
@@ -16,7 +17,8 @@ so a valid slot's next frame is always present. Hence the buffer holds up to `ca
 transitions minus one slot per stored episode end (~1 % for 100-step episodes); sampling
 draws uniformly, with replacement, over the valid slots only.
 
-Use: `start_episode(o0)`, then `add(a, a_mpc, r, o_next, terminated, truncated)` per step;
+Use: `start_episode(o0)`, then `add(a, a_mpc, r, o_next, terminated, truncated)` per step
+(each image with its shot lag as a keyword, `lag0=` and `next_lag=`, where the policy uses it);
 after a step with terminated or truncated, call `start_episode` again. Calling it while an
 episode is open marks that episode's last step as truncated. `terminated` (no bootstrap:
 crash, goal) is kept apart from `truncated` (time limit: the TD target still bootstraps).
@@ -37,9 +39,10 @@ from torch import Tensor
 from orbit_policy.checkpoint import CheckpointError, atomic_write
 
 BUFFER_FORMAT = "orbit-replay"
-BUFFER_VERSION = 1
-_ARRAYS = ("obs", "actions", "mpc_actions", "rewards", "terminated", "truncated", "valid",
-           "episode")
+BUFFER_VERSION = 2
+"""Version 2 added `shot_lag`; a version-1 file loads with zero lags."""
+_ARRAYS = ("obs", "shot_lag", "actions", "mpc_actions", "rewards", "terminated", "truncated",
+           "valid", "episode")
 _SCALARS = ("capacity", "head", "size", "count", "cur", "current_episode", "next_episode")
 _LOOK_BACK = 128
 """Slots a from-start sequence sampler looks back at a time for its episode's first step."""
@@ -54,6 +57,8 @@ class ReplayBatch(NamedTuple):
     rewards: Tensor  # (B,) float32
     next_obs: Tensor  # (B, H, W, 3) uint8
     terminated: Tensor  # (B,) float32, 1 = do not bootstrap
+    shot_lag: Tensor  # (B,) float32, rad, that came with obs
+    next_shot_lag: Tensor  # (B,) float32, with next_obs
 
 
 class SequenceBatch(NamedTuple):
@@ -70,6 +75,7 @@ class SequenceBatch(NamedTuple):
     rewards: Tensor  # (B, L)
     terminated: Tensor  # (B, L)
     mask: Tensor  # (B, L) float32
+    shot_lag: Tensor  # (B, L + 1) float32, with obs
 
 
 class ReplayBuffer:
@@ -89,6 +95,7 @@ class ReplayBuffer:
         self.action_dim = action_dim
         n = capacity + 1
         self.obs = np.zeros((n, *self.obs_shape), dtype=np.uint8)
+        self.shot_lag = np.zeros(n, dtype=np.float32)
         self.actions = np.zeros((n, action_dim), dtype=np.float32)
         self.mpc_actions = np.zeros((n, action_dim), dtype=np.float32)
         self.rewards = np.zeros(n, dtype=np.float32)
@@ -119,27 +126,36 @@ class ReplayBuffer:
             )
         return obs
 
-    def _write_frame(self, obs: np.ndarray) -> int:
+    @staticmethod
+    def _check_lag(lag: float, name: str) -> float:
+        value = float(lag)
+        if not np.isfinite(value):
+            raise ValueError(f"{name} must be a finite angle, got {lag!r}")
+        return value
+
+    def _write_frame(self, obs: np.ndarray, lag: float) -> int:
         s = self.head
         if self.valid[s]:
             self.valid[s] = False
             self.count -= 1
         self.obs[s] = obs
+        self.shot_lag[s] = lag
         self.episode[s] = self.current_episode
         self.terminated[s] = self.truncated[s] = False
         self.head = (s + 1) % len(self.obs)
         self.size = min(self.size + 1, len(self.obs))
         return s
 
-    def start_episode(self, obs0: np.ndarray) -> None:
-        """Begin a new episode from its first observation o_0."""
+    def start_episode(self, obs0: np.ndarray, lag0: float = 0.0) -> None:
+        """Begin a new episode from its first observation o_0 (and its shot lag)."""
         obs0 = self._check_obs(obs0, "obs0")
+        lag0 = self._check_lag(lag0, "lag0")
         prev = (self.cur - 1) % len(self.obs)
         if self.episode_open and self.valid[prev] and self.episode[prev] == self.current_episode:
             self.truncated[prev] = True
         self.current_episode = self.next_episode
         self.next_episode += 1
-        self.cur = self._write_frame(obs0)
+        self.cur = self._write_frame(obs0, lag0)
 
     def add(
         self,
@@ -149,18 +165,20 @@ class ReplayBuffer:
         next_obs: np.ndarray,
         terminated: bool,
         truncated: bool,
+        next_lag: float = 0.0,
     ) -> None:
         """Store the step taken from the current observation; `next_obs` becomes current."""
         if not self.episode_open:
             raise RuntimeError("no open episode: call start_episode(obs0) before add()")
         next_obs = self._check_obs(next_obs, "next_obs")
+        next_lag = self._check_lag(next_lag, "next_lag")
         action = np.asarray(action, dtype=np.float32)
         mpc_action = np.asarray(mpc_action, dtype=np.float32)
         for name, a in (("action", action), ("mpc_action", mpc_action)):
             if a.shape != (self.action_dim,):
                 raise ValueError(f"{name} must have shape ({self.action_dim},), got {a.shape}")
         s = self.cur
-        nxt = self._write_frame(next_obs)  # successor first, then mark s valid
+        nxt = self._write_frame(next_obs, next_lag)  # successor first, then mark s valid
         self.actions[s] = action
         self.mpc_actions[s] = mpc_action
         self.rewards[s] = reward
@@ -185,10 +203,12 @@ class ReplayBuffer:
 
         return ReplayBatch(
             obs=t(self.obs[idx]),
+            shot_lag=t(self.shot_lag[idx]),
             actions=t(self.actions[idx]),
             mpc_actions=t(self.mpc_actions[idx]),
             rewards=t(self.rewards[idx]),
             next_obs=t(self.obs[nxt]),
+            next_shot_lag=t(self.shot_lag[nxt]),
             terminated=t(self.terminated[idx].astype(np.float32)),
         )
 
@@ -242,6 +262,7 @@ class ReplayBuffer:
 
         return SequenceBatch(
             obs=t(self.obs[frames]),
+            shot_lag=t(self.shot_lag[frames]),
             actions=t(self.actions[steps]),
             mpc_actions=t(self.mpc_actions[steps]),
             rewards=t(self.rewards[steps]),
@@ -269,8 +290,11 @@ class ReplayBuffer:
         except Exception as e:
             raise CheckpointError(f"{path}: unreadable replay buffer ({e})") from None
         fmt = str(data.get("format", ""))
-        if fmt != f"{BUFFER_FORMAT}/{BUFFER_VERSION}":
-            raise CheckpointError(f"{path}: format {fmt!r}, expected {BUFFER_FORMAT}/1")
+        if fmt == f"{BUFFER_FORMAT}/1" and "obs" in data:
+            data["shot_lag"] = np.zeros(len(data["obs"]), dtype=np.float32)
+        elif fmt != f"{BUFFER_FORMAT}/{BUFFER_VERSION}":
+            raise CheckpointError(
+                f"{path}: format {fmt!r}, expected {BUFFER_FORMAT}/{BUFFER_VERSION}")
         missing = [k for k in (*_ARRAYS, *_SCALARS, "rng") if k not in data]
         if missing:
             raise CheckpointError(f"{path}: missing entries {missing}")

@@ -204,7 +204,7 @@ class RunSpec:
     """One training run of the experiment."""
 
     name: str
-    """Variant: distilled, baseline or smooth."""
+    """Variant: distilled, baseline, smooth or lag."""
     seed: int
     """Training seed."""
     episodes: int
@@ -233,6 +233,9 @@ class ExperimentConfig:
     smooth_episodes: int = 200
     """Episode budget of the smooth + recurrent runs (σ_smooth = 0.2, GRU), one per seed;
     0 skips them."""
+    lag_episodes: int = 150
+    """Episode budget of the distilled runs that also take the onboard shot-lag estimate
+    (``--shot-lag``; our target: >= MPC from both starts within 100 episodes); 0 skips them."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"
@@ -279,6 +282,7 @@ class ExperimentConfig:
         out = []
         for s in self.seeds:
             out.append(RunSpec("smooth", s, self.smooth_episodes, smooth))
+            out.append(RunSpec("lag", s, self.lag_episodes, (*lam, "--shot-lag")))
             out.append(RunSpec("distilled", s, self.distilled_episodes, lam))
             out.append(RunSpec("baseline", s, self.baseline_episodes, (*common, "--baseline")))
         return [s for s in out if s.episodes > 0]

@@ -22,10 +22,13 @@ def _masked_mean(x: Tensor, mask: Tensor) -> Tensor:
 
 
 class _Window(NamedTuple):
-    """A batch as windows of T steps: online nets read `obs`, target nets `target_obs`."""
+    """A batch as windows of T steps: online nets read `obs`, target nets `target_obs`
+    (each image with its shot lag, which the nets use only when their config says so)."""
 
     obs: Tensor  # (B, T, H, W, 3): o_t
+    lag: Tensor  # (B, T)
     target_obs: Tensor  # (B, T, ...) o_{t+1}, or (B, T + 1, ...) o_t..o_{t+T} if recurrent
+    target_lag: Tensor  # (B, T) or (B, T + 1)
     actions: Tensor  # (B, T, 3)
     mpc_actions: Tensor  # (B, T, 3)
     rewards: Tensor  # (B, T)
@@ -41,14 +44,16 @@ def _window(batch: ReplayBatch | SequenceBatch, recurrent: bool) -> _Window:
     """
     if isinstance(batch, SequenceBatch):
         b = batch
-        target_obs = b.obs if recurrent else b.obs[:, 1:]
-        return _Window(
-            b.obs[:, :-1], target_obs, b.actions, b.mpc_actions, b.rewards, b.terminated, b.mask
-        )
+        first = 0 if recurrent else 1
+        return _Window(b.obs[:, :-1], b.shot_lag[:, :-1], b.obs[:, first:], b.shot_lag[:, first:],
+                       b.actions, b.mpc_actions, b.rewards, b.terminated, b.mask)
     obs, next_obs = batch.obs[:, None], batch.next_obs[:, None]
+    lag, next_lag = batch.shot_lag[:, None], batch.next_shot_lag[:, None]
     return _Window(
         obs=obs,
+        lag=lag,
         target_obs=torch.cat((obs, next_obs), dim=1) if recurrent else next_obs,
+        target_lag=torch.cat((lag, next_lag), dim=1) if recurrent else next_lag,
         actions=batch.actions[:, None],
         mpc_actions=batch.mpc_actions[:, None],
         rewards=batch.rewards[:, None],
@@ -105,10 +110,13 @@ class DDPGAgent:
         self._hidden = None
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, noise: bool = True) -> np.ndarray:
-        """a_t = mu(o_t) + N_t for one uint8 (H, W, 3) image, clipped to the action box."""
+    def act(self, obs: np.ndarray, noise: bool = True, lag: float | None = None) -> np.ndarray:
+        """a_t = mu(o_t) + N_t for one uint8 (H, W, 3) image (and its shot lag, rad, which
+        a policy without ``shot_lag`` ignores), clipped to the action box."""
         x = torch.tensor(np.asarray(obs), device=self.device)[None]  # copy: obs may be read-only
-        mu, self._hidden = self.actor(x, self._hidden)
+        lag_t = None if lag is None else torch.tensor([lag], dtype=torch.float32,
+                                                      device=self.device)
+        mu, self._hidden = self.actor(x, self._hidden, lag_t)
         a = mu[0].cpu().numpy()
         high = np.asarray(self.policy_cfg.action_high, dtype=np.float32)
         if noise:
@@ -135,20 +143,20 @@ class DDPGAgent:
             enc_next = self.critic_target.encoder(b.target_obs)
             shared = self.policy_cfg.shared_encoder
             actor_enc_next = enc_next if shared else self.actor_target.encoder(b.target_obs)
-            next_actions, _ = self.actor_target.head(actor_enc_next)
-            h_next, _ = self.critic_target.recur(enc_next)
+            next_actions, _ = self.actor_target.head(actor_enc_next, lag=b.target_lag)
+            h_next, _ = self.critic_target.recur(enc_next, lag=b.target_lag)
             q_next = self.critic_target.q_value(h_next, next_actions)[:, -steps:]
             y = b.rewards + cfg.gamma * (1.0 - b.terminated) * q_next
 
         # critic: MSE to the TD target
         enc = self.critic.encoder(b.obs)
-        h, _ = self.critic.recur(enc)
+        h, _ = self.critic.recur(enc, lag=b.lag)
         q = self.critic.q_value(h, b.actions)
         critic_loss = _masked_mean((q - y) ** 2, b.mask)
 
         # actor: -Q(o, mu(o)) + lambda * l(mu(o), a_MPC)  (eq. 7)
         actor_enc = enc.detach() if self.policy_cfg.shared_encoder else self.actor.encoder(b.obs)
-        mu, _ = self.actor.head(actor_enc)
+        mu, _ = self.actor.head(actor_enc, lag=b.lag)
         h_fixed = h.detach()
         self.critic.mlp.requires_grad_(False)  # dQ/da only: the actor loss must not move theta^Q
         q_pi = self.critic.q_value(h_fixed, mu)

@@ -32,10 +32,10 @@ from orbit_policy.checkpoint import load_policy, save_policy
 from orbit_policy.config import PolicyConfig
 from orbit_policy.controller import PolicyController
 from orbit_policy.nets import Actor
+from orbit_policy.shot import wrap_angle
 from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import EpisodeResult
 from orbit_sim.scene import load_scene
-from orbit_sim.tracker import wrap_angle
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import DDPGConfig, integer
 from orbit_trainer.experiment import eval_controller

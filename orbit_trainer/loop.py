@@ -48,7 +48,8 @@ LOSS_KEYS = ("critic_loss", "actor_q_loss", "distill_loss", "actor_loss", "q_mea
 
 
 class ActorController:
-    """The agent's deterministic actor as an eval controller (images only)."""
+    """The agent's deterministic actor as an eval controller (the image, and the shot lag
+    from the info where the policy takes it)."""
 
     def __init__(self, agent: DDPGAgent) -> None:
         self.agent = agent
@@ -57,8 +58,7 @@ class ActorController:
         self.agent.reset_episode()
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        del info
-        return self.agent.act(obs, noise=False)
+        return self.agent.act(obs, noise=False, lag=info["shot_lag"])
 
 
 def run_scene(cfg: TrainConfig) -> SceneConfig:
@@ -241,7 +241,7 @@ class Trainer:
         self._first_reset = False
         self.teacher.reset()
         self.agent.reset_episode()
-        self.buffer.start_episode(obs)
+        self.buffer.start_episode(obs, info["shot_lag"])
         sums = dict.fromkeys(TERMS, 0.0)
         losses: dict[str, list[float]] = {k: [] for k in LOSS_KEYS}
         ret = ret_no_smooth = 0.0
@@ -250,10 +250,11 @@ class Trainer:
         update_s = 0.0
         done = False
         while not done:
-            action = self.agent.act(obs)  # a_t = mu(o_t) + N_t
+            action = self.agent.act(obs, lag=info["shot_lag"])  # a_t = mu(o_t) + N_t
             a_mpc = self.teacher.act(obs, info)  # a_MPC from the full state s_t
             obs, reward, terminated, truncated, info = self.env.step(action)
-            self.buffer.add(action, a_mpc, reward, obs, terminated, truncated)
+            self.buffer.add(action, a_mpc, reward, obs, terminated, truncated,
+                            next_lag=info["shot_lag"])
             u0 = time.perf_counter()
             step_losses = update_agent(self.agent, self.buffer, self.ddpg,
                                        self.env_steps + steps + 1)

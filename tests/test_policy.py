@@ -10,18 +10,18 @@ import safetensors.torch
 import torch
 from torch import nn
 
-from orbit_policy import (
-    Actor,
+from orbit_policy.checkpoint import (
+    META_KEY,
     CheckpointError,
-    Critic,
-    PolicyConfig,
-    count_parameters,
+    atomic_write,
     load_policy,
     load_training_state,
+    read_policy_file,
     save_policy,
     save_training_state,
 )
-from orbit_policy.checkpoint import META_KEY, atomic_write, read_policy_file
+from orbit_policy.config import PolicyConfig
+from orbit_policy.nets import Actor, Critic, count_parameters
 
 HIGH = torch.tensor([3.0, 3.0, 1.5])
 

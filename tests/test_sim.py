@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from orbit_policy.shot import ShotProgress, wrap_angle
 from orbit_sim.calibrate import fit, sample_areas
 from orbit_sim.env import OrbitEnv
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
@@ -32,8 +33,7 @@ from orbit_sim.scene import (
     load_scene,
     scene_from_dict,
 )
-from orbit_sim.shot import ShotProgress
-from orbit_sim.tracker import YawTracker, wrap_angle
+from orbit_sim.tracker import YawTracker
 from orbit_sim.world import World
 
 

@@ -9,10 +9,10 @@ import pytest
 
 from orbit_mpc.frames import world_to_base
 from orbit_mpc.teacher import MPCTeacher, teacher_config
+from orbit_policy.shot import wrap_angle
 from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import load_scene
-from orbit_sim.tracker import wrap_angle
 
 
 @pytest.fixture(scope="module")

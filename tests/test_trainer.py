@@ -1,5 +1,6 @@
 """orbit_trainer: replay buffer, OU noise, and the MPC-distilled DDPG update."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +8,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from orbit_policy import PolicyConfig, load_training_state, save_training_state
+from orbit_policy.checkpoint import load_training_state, save_training_state
+from orbit_policy.config import PolicyConfig
 from orbit_trainer import (
     DDPGAgent,
     DDPGConfig,
@@ -129,7 +131,7 @@ def test_buffer_save_load_identical(tmp_path: Path) -> None:
         a, c = buf.sample(32), back.sample(32)  # same RNG state -> same batch
         assert all(torch.equal(x, y) for x, y in zip(a, c, strict=True))
     (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 not a zip")
-    from orbit_policy import CheckpointError
+    from orbit_policy.checkpoint import CheckpointError
 
     with pytest.raises(CheckpointError):
         ReplayBuffer.load(tmp_path / "bad.npz")
@@ -238,7 +240,9 @@ def random_batch(n: int, size: int = 36, seed: int = 0, **fields) -> ReplayBatch
     img = lambda: torch.randint(0, 256, (n, size, size, 3), dtype=torch.uint8, generator=g)  # noqa: E731
     act = lambda: (torch.rand(n, 3, generator=g) * 2 - 1) * HIGH  # noqa: E731
     base = dict(obs=img(), actions=act(), mpc_actions=act(), rewards=torch.randn(n, generator=g),
-                next_obs=img(), terminated=torch.zeros(n))
+                next_obs=img(), terminated=torch.zeros(n),
+                shot_lag=(torch.rand(n, generator=g) * 2 - 1) * math.pi,
+                next_shot_lag=(torch.rand(n, generator=g) * 2 - 1) * math.pi)
     return ReplayBatch(**{**base, **fields})
 
 
@@ -308,7 +312,8 @@ def test_bandit_critic_learns_reward_and_actor_moves_to_argmax() -> None:
     start = distance()
     for _ in range(300):
         a = (torch.rand(32, 3) * 2 - 1) * HIGH
-        agent.update(ReplayBatch(obs, a, torch.zeros(32, 3), reward(a), obs, torch.ones(32)))
+        agent.update(ReplayBatch(obs, a, torch.zeros(32, 3), reward(a), obs, torch.ones(32),
+                                 torch.zeros(32), torch.zeros(32)))
     a = (torch.rand(32, 3) * 2 - 1) * HIGH
     with torch.no_grad():
         q, _ = agent.critic(obs, a)
@@ -454,7 +459,7 @@ def test_smoke_distillation_learns_teacher_mapping() -> None:
     obs = (colour[:, None, None] * 215 + 20 + noise).clamp(0, 255).to(torch.uint8)
     teacher = (colour * 1.6 - 0.8) * HIGH  # fixed mapping: mean colour -> velocity
     batch = ReplayBatch(obs, (torch.rand(n, 3) * 2 - 1) * HIGH, teacher, torch.zeros(n),
-                        obs.roll(1, 0), torch.zeros(n))
+                        obs.roll(1, 0), torch.zeros(n), torch.zeros(n), torch.zeros(n))
     agent = DDPGAgent(TINY, DDPGConfig(actor_lr=3e-4, distill_lambda=1.0), seed=0)
     first = agent.update(batch)["distill_loss"]
     for _ in range(300):

@@ -3,7 +3,7 @@
 ``orbit imitate --oracle`` (results/imitation) shows the MPC's action is predictable from the
 state to a held-out loss of 0.025 once the phase lag of q_d(t) is known, and only to 0.25
 without it. This trial gives the actor an *onboard* estimate of that lag
-(``info["shot_lag"]`` of OrbitEnv, :class:`orbit_sim.shot.ShotProgress`: omega * t minus the
+(``info["shot_lag"]`` of OrbitEnv, :class:`orbit_policy.shot.ShotProgress`: omega * t minus the
 camera heading turned since the shot started; the heading is the image tracker's, no ground
 truth) and trains as usual.
 

@@ -1,10 +1,25 @@
-"""How far the UAV is behind the Orbit reference, from what the UAV itself knows."""
+"""How far the UAV is behind the Orbit reference, from what the UAV itself knows.
+
+Onboard code (standard library only): the simulator reports this estimate to the policy as
+``info["shot_lag"]``, and the policy node computes it from /odom and the shot clock.
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
-from orbit_sim.tracker import wrap_angle
+
+def wrap_angle(a: float) -> float:
+    """Angle in [-pi, pi)."""
+    return (a + math.pi) % math.tau - math.pi
+
+
+def orbit_omega(radius: float, speed: float, accel_max: float) -> float:
+    """Signed angular speed (rad/s, > 0 counter-clockwise) of an Orbit of signed ``radius``
+    (m, > 0 clockwise as in PX4) at tangential ``speed`` limited by v^2 / |r| <= accel_max."""
+    r = abs(radius)
+    return (-1.0 if radius > 0 else 1.0) * min(speed, math.sqrt(accel_max * r)) / r
 
 
 @dataclass
