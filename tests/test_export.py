@@ -20,10 +20,10 @@ from orbit_policy.nets import Actor
 TOLERANCE = 1e-5
 
 
-def make_checkpoint(path: Path, recurrent: str = "none") -> Path:
+def make_checkpoint(path: Path, recurrent: str = "none", shot_lag: bool = False) -> Path:
     """A policy file with freshly initialised (random) weights."""
     torch.manual_seed(0)
-    cfg = PolicyConfig(recurrent=recurrent)
+    cfg = PolicyConfig(recurrent=recurrent, shot_lag=shot_lag)
     save_policy(path, Actor(cfg), cfg, scene={"name": "test"})
     return path
 
@@ -105,3 +105,22 @@ def test_bench_policy_reports_every_backend() -> None:
         assert 0 < stats["p50_ms"] <= stats["p99_ms"]
     assert all(d < TOLERANCE for d in result["export_max_abs_diff"].values())
     json.dumps(result)
+
+
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_a_shot_lag_policy_exports_with_the_lag_as_second_input(tmp_path: Path,
+                                                                images: np.ndarray,
+                                                                fmt: str) -> None:
+    ckpt = make_checkpoint(tmp_path / "p.safetensors", "gru", shot_lag=True)
+    out = tmp_path / f"policy.{fmt}"
+    side = export_policy(ckpt, fmt, out, images, "sim:paper")
+    assert side["check"]["max_abs_diff"] < TOLERANCE
+    assert list(side["inputs"]) == ["image", "shot_lag", "h_in"]
+    ref, art = PolicyController.from_checkpoint(ckpt), load_artifact(out, fmt, threads=1)
+    lags = np.linspace(-3.0, 3.0, len(images))
+    got = [art.act(img, {"shot_lag": float(lag)}) for img, lag in zip(images, lags, strict=True)]
+    want = [ref.act(img, {"shot_lag": float(lag)}) for img, lag in zip(images, lags, strict=True)]
+    np.testing.assert_allclose(got, want, atol=TOLERANCE)
+    for controller in (ref, art):
+        with pytest.raises(ValueError, match="shot_lag"):
+            controller.act(images[0])

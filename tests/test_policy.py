@@ -1,6 +1,7 @@
 """orbit_policy: nets (shapes, bounds, sizes, recurrence) and checkpoint formats."""
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -278,3 +279,33 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path: Path) -> None:
         atomic_write(path, crash)
     assert load_training_state(path) == {"step": 1}
     assert os.listdir(tmp_path) == ["state.pt"]  # no temp file left behind
+
+
+@pytest.mark.parametrize("recurrent", ["none", "gru"])
+def test_shot_lag_is_a_second_input_of_both_nets(recurrent: str) -> None:
+    torch.manual_seed(0)
+    cfg = PolicyConfig(shot_lag=True, recurrent=recurrent, hidden=32)
+    actor, critic = Actor(cfg), Critic(cfg)
+    with torch.no_grad():
+        for net in (actor, critic):
+            net.mlp[0].weight.mul_(30)  # make the lag's effect large enough to see
+    obs = images(1).expand(4, -1, -1, -1)  # one image, four lags
+    lag = torch.tensor([-2.0, 0.0, 1.0, 1.0 + 2 * math.pi])
+    act = torch.zeros(4, 3)
+    with torch.no_grad():
+        a, _ = actor(obs, lag=lag)
+        q, _ = critic(obs, act, lag=lag)
+        a_seq, _ = actor(obs[None], lag=lag[None])  # (1, T) windows take (1, T) lags
+    assert (a[0] - a[1]).abs().max() > 1e-3 and abs(q[0] - q[1]) > 1e-4
+    torch.testing.assert_close(a[2], a[3], atol=1e-5, rtol=0)  # an angle: 2 pi is no change
+    assert a_seq.shape == (1, 4, 3)
+    for call in (lambda: actor(obs), lambda: critic(obs, act),
+                 lambda: actor(obs, lag=lag[:2])):
+        with pytest.raises(ValueError, match="shot"):
+            call()
+    plain = Actor(PolicyConfig())
+    with torch.no_grad():  # a policy without it ignores the argument
+        torch.testing.assert_close(plain(images(2))[0], plain(images(2), lag=torch.ones(2))[0])
+    assert PolicyConfig.from_dict(PolicyConfig(shot_lag=True).to_dict()).shot_lag
+    with pytest.raises(ValueError, match="shot_lag"):
+        PolicyConfig(shot_lag=1)

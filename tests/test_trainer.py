@@ -1,5 +1,6 @@
 """orbit_trainer: replay buffer, OU noise, and the MPC-distilled DDPG update."""
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -34,6 +35,11 @@ def fid(f: np.ndarray) -> int:
     return int(f[..., 0, 0, 0]) + 256 * int(f[..., 0, 0, 1])
 
 
+def lag_of(fid: int) -> float:
+    """The shot lag stored with frame ``fid`` in these tests."""
+    return float(np.float32(fid * 1e-3))
+
+
 def fill(buf: ReplayBuffer, n_steps: int, max_len: int, seed: int = 0) -> list[dict]:
     """Random-length episodes; returns one record per step, indexed by step id."""
     rng = np.random.default_rng(seed)
@@ -42,7 +48,7 @@ def fill(buf: ReplayBuffer, n_steps: int, max_len: int, seed: int = 0) -> list[d
     while len(ref) < n_steps:
         length = int(rng.integers(1, max_len + 1))
         obs_id = next_fid
-        buf.start_episode(frame(obs_id, episode))
+        buf.start_episode(frame(obs_id, episode), lag0=lag_of(obs_id))
         next_fid += 1
         for t in range(length):
             step, nxt = len(ref), next_fid
@@ -51,7 +57,7 @@ def fill(buf: ReplayBuffer, n_steps: int, max_len: int, seed: int = 0) -> list[d
             term = end and rng.random() < 0.5
             trunc = end and not term
             buf.add(np.array([step, 0, 0]), np.array([0, step, 0]), float(step),
-                    frame(nxt, episode), term, trunc)
+                    frame(nxt, episode), term, trunc, next_lag=lag_of(nxt))
             ref.append(dict(obs=obs_id, next=nxt, term=term, trunc=trunc, episode=episode, t=t))
             obs_id = nxt
         episode += 1
@@ -78,6 +84,8 @@ def test_buffer_next_obs_by_index(capacity: int, max_len: int) -> None:
         assert fid(batch.obs[k].numpy()) == r["obs"] and fid(batch.next_obs[k].numpy()) == r["next"]
         assert batch.terminated[k].item() == float(r["term"])  # truncated -> 0: bootstrap
         assert batch.mpc_actions[k, 1] == batch.actions[k, 0]
+        assert (batch.shot_lag[k].item(), batch.next_shot_lag[k].item()) == (
+            lag_of(r["obs"]), lag_of(r["next"]))
 
 
 def test_buffer_terminated_and_truncated_kept_apart() -> None:
@@ -121,8 +129,8 @@ def test_buffer_save_load_identical(tmp_path: Path) -> None:
         path = tmp_path / f"buf{capacity}.npz"
         buf.save(path)
         back = ReplayBuffer.load(path)
-        for name in ("obs", "actions", "mpc_actions", "rewards", "terminated", "truncated",
-                     "valid", "episode"):
+        for name in ("obs", "shot_lag", "actions", "mpc_actions", "rewards", "terminated",
+                     "truncated", "valid", "episode"):
             assert np.array_equal(getattr(back, name), getattr(buf, name)), name
         for name in ("head", "size", "count", "cur", "current_episode", "next_episode"):
             assert getattr(back, name) == getattr(buf, name), name
@@ -130,6 +138,13 @@ def test_buffer_save_load_identical(tmp_path: Path) -> None:
             b.add(np.ones(3), np.ones(3), 0.5, frame(1001), False, True)
         a, c = buf.sample(32), back.sample(32)  # same RNG state -> same batch
         assert all(torch.equal(x, y) for x, y in zip(a, c, strict=True))
+    with np.load(path) as z:  # a version-1 file (no shot lags) loads with zero lags
+        v1 = {k: z[k] for k in z.files if k != "shot_lag"}
+    np.savez(tmp_path / "v1.npz", **{**v1, "format": np.array("orbit-replay/1")})
+    old = ReplayBuffer.load(tmp_path / "v1.npz")
+    assert np.array_equal(old.obs, ReplayBuffer.load(path).obs) and not old.shot_lag.any()
+    with pytest.raises(ValueError, match="finite"):
+        buf.start_episode(frame(1002), lag0=math.inf)
     (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04 not a zip")
     from orbit_policy.checkpoint import CheckpointError
 
@@ -157,6 +172,8 @@ def test_sequences_never_cross_episodes(capacity: int, max_len: int) -> None:
         for i in range(k):
             assert fid(b.obs[row, i].numpy()) == ref[steps[i]]["obs"]
             assert fid(b.obs[row, i + 1].numpy()) == ref[steps[i]]["next"]
+        for i in range(b.obs.shape[1]):  # every frame carries its own shot lag
+            assert b.shot_lag[row, i].item() == lag_of(fid(b.obs[row, i].numpy()))
         first = mask.index(1.0)
         assert first == burn_in or ref[steps[0]]["t"] == 0 or steps[0] == oldest
         on = [i for i, m in enumerate(mask) if m]
@@ -483,3 +500,21 @@ def test_update_rounds_follow_learning_starts_and_train_every() -> None:
             ran.append(step)
     assert ran == [6, 9, 12]  # from learning_starts on, every third step
     assert agent.num_updates == 2 * len(ran)
+
+
+def test_distillation_learns_a_teacher_that_follows_the_shot_lag() -> None:
+    """One image, a teacher action that is a function of the lag alone: the actor that takes
+    the lag fits it; the image-only one cannot do better than the mean action."""
+    torch.manual_seed(0)
+    n = 32
+    obs = torch.full((n, 36, 36, 3), 128, dtype=torch.uint8)
+    lag = (torch.rand(n) * 2 - 1) * math.pi
+    teacher = torch.stack((torch.cos(lag), torch.sin(lag), torch.zeros(n)), 1) * HIGH * 0.8
+    batch = ReplayBatch(obs, teacher, teacher, torch.zeros(n), obs, torch.zeros(n), lag, lag)
+    last = {}
+    for shot_lag in (True, False):
+        cfg = dataclasses.replace(TINY, shot_lag=shot_lag)
+        agent = DDPGAgent(cfg, DDPGConfig(actor_lr=1e-3, distill_lambda=1.0), seed=0)
+        for _ in range(150):
+            last[shot_lag] = agent.update(batch)["distill_loss"]
+    assert last[True] < 0.1 * last[False]
