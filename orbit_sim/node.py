@@ -352,7 +352,7 @@ class SimNode(OrbitNode):
             "out_of_arena": info["out_of_arena"], "visible": info["visible"],
             "action_clamped": info["action_clamped"], "clearance": info["clearance"],
             "radial_error": info["radial_error"], "s_measured": info["s_measured"],
-            "s_actual": info["s_actual"], "t": st["t"]}
+            "s_actual": info["s_actual"], "t": st["t"], "shot_lag": info["shot_lag"]}
         if action is not None:
             step_info.update(zip(STEP_INFO_ACTION, map(float, action), strict=True))
         msgs = [

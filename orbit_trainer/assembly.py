@@ -57,6 +57,8 @@ class StepInfo:
     truncated: bool = False
     action: tuple[float, float, float] | None = None
     """The command the sim executed in the previous step, when the info records it."""
+    shot_lag: float | None = None
+    """The onboard shot-lag estimate of the step (rad), when the info records it."""
 
     @property
     def final(self) -> bool:
@@ -79,7 +81,11 @@ class StepInfo:
             if not all(isinstance(v, float) and math.isfinite(v) for v in values):
                 raise ValueError(f"step info action {values} is not three finite floats")
             action = (values[0], values[1], values[2])
-        return cls(int(info["episode"]), int(info["step"]), **flags, action=action)
+        lag = info.get("shot_lag")
+        if lag is not None and not (isinstance(lag, float) and math.isfinite(lag)):
+            raise ValueError(f"step info shot_lag = {lag!r} is not a finite float")
+        return cls(int(info["episode"]), int(info["step"]), **flags, action=action,
+                   shot_lag=lag)
 
 
 @dataclass
@@ -110,6 +116,10 @@ class Transition:
     truncated: bool
     first: bool
     """Does not continue the previous transition (an episode start or a gap before it)."""
+    shot_lag: float | None = None
+    """The shot lag that came with ``obs`` (None: the step info did not record it)."""
+    next_shot_lag: float | None = None
+    """The shot lag that came with ``next_obs``."""
 
 
 class TransitionAssembler:
@@ -227,7 +237,8 @@ class TransitionAssembler:
         self._chain = None if nxt.info.final else nxt.ns
         mpc = p.mpc_action if p.mpc_action is not None else np.zeros_like(p.action)
         return Transition(p.ns, p.info.episode, p.info.step, p.obs, p.action, mpc, nxt.reward,
-                          nxt.obs, nxt.info.terminated, nxt.info.truncated, first)
+                          nxt.obs, nxt.info.terminated, nxt.info.truncated, first,
+                          p.info.shot_lag, nxt.info.shot_lag)
 
     def _restart(self) -> None:
         self.dropped["restart"] += len(self._steps)
@@ -237,7 +248,9 @@ class TransitionAssembler:
 
 
 def store(buffer: ReplayBuffer, t: Transition) -> None:
-    """Append a transition to the replay buffer (a first one starts a buffer episode)."""
+    """Append a transition to the replay buffer (a first one starts a buffer episode); a lag
+    the step info did not record is stored as 0."""
     if t.first:
-        buffer.start_episode(t.obs)
-    buffer.add(t.action, t.mpc_action, t.reward, t.next_obs, t.terminated, t.truncated)
+        buffer.start_episode(t.obs, t.shot_lag or 0.0)
+    buffer.add(t.action, t.mpc_action, t.reward, t.next_obs, t.terminated, t.truncated,
+               next_lag=t.next_shot_lag or 0.0)

@@ -116,9 +116,14 @@ def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder
 
 
 def prefill(buffer: ReplayBuffer, paths: list[str], require_mpc: bool = True,
-            ) -> dict[str, Any]:
-    """Store the transitions of recorded runs in a replay buffer; what was stored and dropped."""
+            require_lag: bool = False) -> dict[str, Any]:
+    """Store the transitions of recorded runs in a replay buffer; what was stored and dropped.
+    With ``require_lag`` (a policy that takes the shot lag) every step info must record it,
+    else BagError and nothing is stored."""
     transitions, dropped = bag_transitions(paths, require_mpc)
+    if require_lag and any(t.shot_lag is None or t.next_shot_lag is None for t in transitions):
+        raise BagError("the policy takes the shot lag, and these bags' step infos do not "
+                       "record it (recorded before the sim published shot_lag)")
     for t in transitions:
         store(buffer, t)
     return {"transitions": len(transitions), "episodes": sum(t.first for t in transitions),

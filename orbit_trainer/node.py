@@ -14,7 +14,9 @@ transition of step k is complete before step k+1 is acted on, so under lockstep 
 and updates come in the order of the in-process loop.
 
 Parameters: every DDPGConfig field with its default (``baseline:=true`` sets distill_lambda
-to 0 and stores a missing a_MPC as zeros), ``trunk`` and ``recurrent`` of PolicyConfig, and
+to 0 and stores a missing a_MPC as zeros), ``trunk``, ``recurrent`` and ``shot_lag`` of
+PolicyConfig (a shot-lag policy acts on the step info's ``shot_lag``, the sim's onboard
+estimate, and stores it with each image), and
 ``scene``, ``seed``, ``out``, ``checkpoint_every`` (episodes), ``torch_threads`` and
 ``save_buffer`` of TrainConfig. ``out`` is a run directory of ``orbit train``: config.json
 is checked and written, last.safetensors, state.pt and buffer.npz are written every
@@ -62,7 +64,7 @@ from orbit_trainer.loop import open_run, run_scene, update_agent, write_checkpoi
 
 STATS_TOPIC = "/trainer/stats"
 TRAIN_PARAMS = ("scene", "seed", "out", "checkpoint_every", "torch_threads", "save_buffer")
-POLICY_PARAMS = ("trunk", "recurrent")
+POLICY_PARAMS = ("trunk", "recurrent", "shot_lag")
 WARN_THROTTLE_S = 2.0
 WATCH_PERIOD_S = 0.5
 
@@ -219,7 +221,12 @@ class TrainerNode(OrbitNode):
         if step.info.episode != self.acting_episode:  # noise and recurrent state restart
             self.agent.reset_episode()
             self.acting_episode = step.info.episode
-        action = self.agent.act(step.obs)
+        if self.policy.shot_lag and step.info.shot_lag is None:
+            self.get_logger().error(
+                "the policy takes the shot lag, and the step info carries no shot_lag: not "
+                "acting", throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        action = self.agent.act(step.obs, lag=step.info.shot_lag)
         self.cmd_pub.publish(codecs.encode_twist(action))
         self.answered_ns, self.waiting = step.ns, None
         self.assembler.add(step.ns, action=action)

@@ -215,7 +215,7 @@ def in_process_buffer(scene: Path, out: Path) -> tuple[ReplayBuffer, int]:
     previous = torch.get_num_threads()
     torch.set_num_threads(1)
     trainer = Trainer(TrainConfig(scene=str(scene), out=str(out)), DDPGConfig(**LEARNING),
-                      PolicyConfig())
+                      PolicyConfig(shot_lag=True))
     try:
         for _ in range(2):
             trainer.run_episode()
@@ -235,6 +235,7 @@ def test_train_profile_learns_what_the_in_process_loop_learns(tmp_path: Path, pr
     stats = by_stamp(ros, DiagnosticArray, "/trainer/stats", STATS_QOS)
     sets = {"sim.scene": scene, "sim.lockstep_settle": 1.0, "teacher.scene": scene,
             "trainer.scene": scene, "trainer.out": out, "trainer.log_period": 1.0,
+            "trainer.shot_lag": True,  # the policy also takes the step info's shot lag
             **{f"trainer.{k}": v for k, v in LEARNING.items()}}
     proc = procs.start("-m", "orbit_cli.launch", "train", "--no-status", "--domain-id",
                        str(ros_domain), "--steps", "200",
@@ -291,6 +292,10 @@ def test_train_profile_learns_what_the_in_process_loop_learns(tmp_path: Path, pr
     np.testing.assert_allclose(buf.rewards[:n], ref.rewards[:n], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(buf.actions[:n], ref.actions[:n], rtol=0, atol=1e-5)
     np.testing.assert_allclose(buf.mpc_actions[:n], ref.mpc_actions[:n], rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(buf.shot_lag[:n],
+                                  np.float32([info[ns]["shot_lag"] for ns in stamps]))
+    np.testing.assert_allclose(buf.shot_lag[:n], ref.shot_lag[:n], rtol=0, atol=1e-5)
+    assert np.abs(buf.shot_lag[:n]).max() > 0.01  # the lag is not all zeros
     assert np.mean(buf.obs[:n] != ref.obs[:n]) < 1e-3
 
 
