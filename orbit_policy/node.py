@@ -1,10 +1,21 @@
 """The policy node: camera image in, velocity command out (the onboard inference node).
 
-It subscribes only ``/camera/image_raw`` and publishes ``/cmd_vel`` (Twist, base_link) for
-every new image, then ``/policy/stats`` (DiagnosticArray stamped like the image: forward-pass
-time ``infer_ms`` and callback-to-publish time ``node_ms``). A stamp seen before is not
-answered again (lockstep re-publication); a stamp older than the last one (a restarted sim)
-resets the recurrent state.
+An image-only policy subscribes only ``/camera/image_raw`` and publishes ``/cmd_vel``
+(Twist, base_link) for every new image, then ``/policy/stats`` (DiagnosticArray stamped like
+the image: forward-pass time ``infer_ms`` and callback-to-publish time ``node_ms``). A stamp
+seen before is not answered again (lockstep re-publication); a stamp older than the last one
+(a restarted sim) resets the recurrent state.
+
+A policy with ``shot_lag`` also needs the onboard shot-lag estimate of each image
+(:class:`orbit_policy.shot.ShotProgress`: ``shot_omega`` times the shot clock minus the
+heading turned since the shot started). The node takes the heading from ``/odom`` (its
+orientation is the camera heading) and acts on an image once the odometry of its stamp is
+in. Parameter ``shot_start`` says when a shot starts: ``step_info`` (the sim) at each step 0
+of ``/orbit/step_info``, whose message of the image's stamp is then also waited for;
+``first_image`` (a drone) at the first image, and again after a failsafe or a restarted
+stream. ``shot_omega`` (rad/s, > 0 counter-clockwise; 0 = that of the orbit in the policy's
+scene) is the angular speed of the shot's reference. The lag goes into the stats as
+``shot_lag``; no shot-lag input is ever taken from the subject's position.
 
 Failsafe, on the wall clock so that it also fires when the sim (and sim time) stops: once an
 image has been seen, no new image for ``failsafe_periods * frame_period`` makes the node
@@ -22,9 +33,14 @@ Onboard: imports rclpy, the message packages, orbit_msgs_py, orbit_policy, torch
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
+from typing import Any
 
+import numpy as np
 import torch
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs
@@ -39,9 +55,13 @@ from orbit_msgs_py.validate import MessageError
 from orbit_policy.checkpoint import CheckpointError
 from orbit_policy.controller import BACKENDS, load_controller
 from orbit_policy.export import ExportError
+from orbit_policy.shot import ShotProgress, orbit_omega
 
 STATS_TOPIC = "/policy/stats"
 WARN_THROTTLE_S = 2.0
+SHOT_STARTS = ("step_info", "first_image")
+MAX_PENDING = 16
+"""Stamps kept while their image, odometry and step info are joined."""
 
 
 class PolicyNode(OrbitNode):
@@ -64,9 +84,23 @@ class PolicyNode(OrbitNode):
         except (FileNotFoundError, CheckpointError, ExportError) as exc:
             raise NodeStartError(str(exc)) from None
         self.size = self.controller.cfg.image_size
+        self.shot: ShotProgress | None = None
+        self.shot_start = self.param("shot_start", "step_info",
+                                     f"shot-lag policies: when a shot starts, one of {SHOT_STARTS}")
+        omega = self.param("shot_omega", 0.0, "shot-lag policies: reference angular speed "
+                           "(rad/s, > 0 counter-clockwise); 0 = the orbit of the policy's scene")
+        if self.controller.cfg.shot_lag:
+            self.shot = ShotProgress(omega or self.scene_omega())
+            if self.shot_start not in SHOT_STARTS:
+                raise NodeStartError(f"shot_start must be one of {SHOT_STARTS}, "
+                                     f"got {self.shot_start!r}")
 
         self.cmd_pub = self.contract_publisher("cmd_vel")
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
+        if self.shot is not None:
+            self.contract_subscription("odom", self.on_odom)
+            if self.shot_start == "step_info":
+                self.contract_subscription("step_info", self.on_info)
         self.contract_subscription("image", self.on_image)
         self.steady_timer(self.frame_period / 4, self.on_watchdog)
 
@@ -74,23 +108,101 @@ class PolicyNode(OrbitNode):
         self.last_image_t: float | None = None
         self.last_zero_t = 0.0
         self.failsafe = False
-        self.bad_images = 0
+        self.bad_msgs = 0
+        self.pending: OrderedDict[int, dict[str, Any]] = OrderedDict()
+        self.shot_ns: int | None = None
         self.get_logger().info(f"policy {self.controller.cfg}, backend {backend}, "
-                               f"{threads} thread(s)")
+                               f"{threads} thread(s)" + (
+                                   f", shot omega {self.shot.omega:.4f} rad/s, shots start at "
+                                   f"{self.shot_start}" if self.shot is not None else ""))
+
+    def scene_omega(self) -> float:
+        """The reference's angular speed of the orbit the policy was trained on."""
+        orbit = self.controller.meta.get("scene", {}).get("orbit")
+        try:
+            return orbit_omega(float(orbit["radius"]), float(orbit["speed"]),
+                               float(orbit["accel_max"]))
+        except (TypeError, KeyError, ValueError, ZeroDivisionError):
+            raise NodeStartError("the policy takes the shot lag and its file names no orbit "
+                                 "(scene.orbit): set shot_omega") from None
+
+    # --- inputs -------------------------------------------------------------------------------
 
     def on_image(self, msg: Image) -> None:
-        """Act on a new image; drop malformed or repeated ones."""
+        """Act on a new image (once its odometry is in, for a shot-lag policy)."""
         t0 = time.perf_counter()
         try:
             obs = codecs.decode_image(msg, self.size, self.size)
         except MessageError as exc:
-            self.bad_images += 1
-            self.get_logger().warn(f"dropped a malformed image: {exc}",
-                                   throttle_duration_sec=WARN_THROTTLE_S)
+            self.reject("image", exc)
             return
         ns = codecs.stamp_ns(msg)
         if ns == self.last_ns:
             return
+        if self.shot is None:
+            self.act(ns, obs, t0, {})
+        else:
+            self.join(ns, image=(obs, t0))
+
+    def on_odom(self, msg: Odometry) -> None:
+        try:
+            yaw, ns = codecs.decode_odom(msg).yaw, codecs.stamp_ns(msg)
+        except MessageError as exc:
+            self.reject("odom", exc)
+            return
+        self.join(ns, yaw=yaw)
+
+    def on_info(self, msg: DiagnosticArray) -> None:
+        try:
+            step, ns = codecs.decode_step_info(msg)["step"], codecs.stamp_ns(msg)
+            if isinstance(step, bool) or not isinstance(step, int):
+                raise MessageError(f"step {step!r} is not an integer")
+        except MessageError as exc:
+            self.reject("step_info", exc)
+            return
+        self.join(ns, step=step)
+
+    def reject(self, what: str, exc: Exception) -> None:
+        self.bad_msgs += 1
+        self.get_logger().warn(f"dropped a malformed {what} message: {exc}",
+                               throttle_duration_sec=WARN_THROTTLE_S)
+
+    # --- the shot lag ------------------------------------------------------------------------
+
+    def join(self, ns: int, **part: Any) -> None:
+        """Collect a stamp's image, odometry (and step info); act once all are in."""
+        parts = self.pending.setdefault(ns, {})
+        parts.update(part)
+        while len(self.pending) > MAX_PENDING:
+            self.pending.popitem(last=False)
+        needs = ("image", "yaw", "step") if self.shot_start == "step_info" else ("image", "yaw")
+        if not all(k in parts for k in needs) or ns == self.last_ns:
+            return
+        for stale in [s for s in self.pending if s <= ns]:
+            del self.pending[stale]
+        obs, t0 = parts["image"]
+        self.act(ns, obs, t0, {"shot_lag": self.shot_lag(ns, parts["yaw"], parts.get("step"))})
+
+    def shot_lag(self, ns: int, heading: float, step: int | None) -> float:
+        """The lag at stamp ``ns``; a shot starts at step 0, or, without step infos, at the
+        first image of a stream."""
+        fresh = self.shot_ns is None or ns < self.last_ns or self.failsafe
+        if step == 0 or (step is None and fresh):
+            self.shot.reset(heading)
+            self.shot_ns = ns
+            self.controller.reset()
+        elif self.shot_ns is None or ns < self.shot_ns:
+            self.get_logger().warn(f"joined a shot at its step {step}: its lag counts from here")
+            self.shot.reset(heading)
+            self.shot_ns = ns
+        else:
+            self.shot.update(heading)
+        return self.shot.lag(codecs.ns_to_sec(ns - self.shot_ns))
+
+    # --- acting -------------------------------------------------------------------------------
+
+    def act(self, ns: int, obs: np.ndarray, t0: float, info: dict[str, float]) -> None:
+        """Run the policy on one image and publish its command and stats."""
         if ns < self.last_ns or self.failsafe:
             self.controller.reset()
         if self.failsafe:
@@ -98,13 +210,13 @@ class PolicyNode(OrbitNode):
             self.failsafe = False
         self.last_ns, self.last_image_t = ns, t0
         t1 = time.perf_counter()
-        action = self.controller.act(obs)
+        action = self.controller.act(obs, info)
         t2 = time.perf_counter()
         self.cmd_pub.publish(codecs.encode_twist(action))
         t3 = time.perf_counter()
         self.stats_pub.publish(stats_message("orbit/policy", ns, {
             "infer_ms": 1e3 * (t2 - t1), "node_ms": 1e3 * (t3 - t0),
-            "bad_images": self.bad_images}))
+            "bad_msgs": self.bad_msgs, **info}))
 
     def on_watchdog(self) -> None:
         """Failsafe: zero velocity while the images are stale."""

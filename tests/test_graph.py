@@ -27,6 +27,7 @@ from orbit_mpc.teacher import MPCTeacher
 from orbit_msgs_py import codecs
 from orbit_msgs_py.bag import BagReader
 from orbit_msgs_py.contract import STEP_NS, TOPICS
+from orbit_msgs_py.runtime import STATS_QOS, stats_values
 from orbit_msgs_py.validate import MessageError
 from orbit_policy.checkpoint import save_policy
 from orbit_policy.config import PolicyConfig
@@ -34,6 +35,8 @@ from orbit_policy.controller import DEFAULT_CHECKPOINT, PolicyController
 from orbit_policy.nets import Actor
 from orbit_sim.env import OrbitEnv
 from orbit_sim.metrics import EpisodeMetrics
+from orbit_sim.scene import load_scene
+from tests.conftest import short_scene_file
 
 START_TIMEOUT = 90.0
 """Generous bound for a node process to come up (imports torch/pybullet/casadi)."""
@@ -41,11 +44,12 @@ RUN_TIMEOUT = 120.0
 POLICY_ONLY_TOPICS = {"/camera/image_raw", "/clock", "/parameter_events"}
 
 
-def make_checkpoint(path: Path, recurrent: str = "none") -> Path:
+def make_checkpoint(path: Path, recurrent: str = "none", shot_lag: bool = False,
+                    scene: dict | None = None) -> Path:
     """A policy file with freshly initialised (random) weights."""
     torch.manual_seed(0)
-    cfg = PolicyConfig(recurrent=recurrent)
-    save_policy(path, Actor(cfg), cfg, scene={"name": "test"})
+    cfg = PolicyConfig(recurrent=recurrent, shot_lag=shot_lag)
+    save_policy(path, Actor(cfg), cfg, scene=scene or {"name": "test"})
     return path
 
 
@@ -200,6 +204,34 @@ def test_fly_profile_policy_sees_only_the_image(tmp_path: Path, procs, ros, ros_
     moving = [m for _, m in cmds if not is_zero(m)]
     assert len(moving) >= 100, f"only {len(moving)} policy commands seen"
     assert all(math.isfinite(m.linear.x) for m in moving)
+
+
+def test_a_shot_lag_policy_node_finds_the_sims_lag_from_odom_and_the_shot_clock(
+        tmp_path: Path, procs, ros, ros_domain: int) -> None:
+    """The node's own estimate (heading of /odom, shots starting at step 0 of the step info)
+    equals the sim's onboard estimate at every stamp, across episodes."""
+    scene = short_scene_file(tmp_path, 15)
+    checkpoint = make_checkpoint(tmp_path / "lag.safetensors", shot_lag=True,
+                                 scene=load_scene(str(scene)).to_dict())
+    infos = record(ros, DiagnosticArray, "/orbit/step_info", TOPICS["step_info"].qos)
+    stats = record(ros, DiagnosticArray, "/policy/stats", STATS_QOS)
+    proc = launch(procs, ros_domain, "fly", "--set", f"policy.checkpoint={checkpoint}",
+                  "--set", f"sim.scene={scene}", "--set", "sim.mode=lockstep",
+                  "--set", "sim.lockstep_settle=2.0", "--steps", "60")
+    assert ros.spin_until(lambda: proc.poll() is not None, RUN_TIMEOUT + START_TIMEOUT)
+    ros.spin_for(0.5)
+    code, out = procs.wait(proc, 10)
+    assert code == 0, out
+    assert "shots start at step_info" in out, out
+    sim = {codecs.stamp_ns(m): codecs.decode_step_info(m) for _, m in infos}
+    node = {codecs.stamp_ns(m): stats_values(m) for _, m in stats}
+    both = sorted(set(sim) & set(node))
+    assert len(both) >= 40, out  # this observer may match the topics after their first messages
+    for ns in both:
+        # the stats print 6 significant digits
+        assert float(node[ns]["shot_lag"]) == pytest.approx(sim[ns]["shot_lag"], rel=1e-5, abs=1e-6)
+    assert sum(sim[ns]["step"] == 0 for ns in both) >= 2  # shots restarted with the episodes
+    assert max(abs(i["shot_lag"]) for i in sim.values()) > 0.1
 
 
 def test_realtime_fly_with_record_starts_when_policy_and_recorder_are_ready(
