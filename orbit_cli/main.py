@@ -56,7 +56,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                       q_filter=args.q_filter, normalise_q=args.normalise_q,
                       learning_starts=args.learning_starts,
                       buffer_size=args.buffer_size, batch_size=args.batch_size,
-                      train_every=args.train_every, seq_len=args.seq_len,
+                      train_every=args.train_every, updates_per_step=args.updates_per_step,
+                      seq_len=args.seq_len,
                       burn_in=args.burn_in, from_start=args.from_start,
                       ou_sigma=args.ou_sigma, grad_clip=args.grad_clip)
     policy = PolicyConfig(trunk=args.trunk, recurrent=args.recurrent, shot_lag=args.shot_lag)
@@ -252,7 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--batch-size", type=int, default=DDPGConfig.batch_size,
                    help="minibatch size (sequences with --recurrent)")
     t.add_argument("--train-every", type=int, default=DDPGConfig.train_every,
-                   help="environment steps per update")
+                   help="environment steps per round of updates")
+    t.add_argument("--updates-per-step", type=int, default=DDPGConfig.updates_per_step,
+                   help="minibatch updates per round")
     t.add_argument("--seq-len", type=int, default=DDPGConfig.seq_len,
                    help="with --recurrent: trained steps per sampled sequence")
     t.add_argument("--burn-in", type=int, default=DDPGConfig.burn_in,

@@ -33,6 +33,7 @@ from orbit_policy.checkpoint import save_policy
 from orbit_policy.config import PolicyConfig
 from orbit_policy.controller import DEFAULT_CHECKPOINT, PolicyController
 from orbit_policy.nets import Actor
+from orbit_policy.shot import wrap_angle
 from orbit_sim.env import OrbitEnv
 from orbit_sim.metrics import EpisodeMetrics
 from orbit_sim.scene import load_scene
@@ -232,6 +233,47 @@ def test_a_shot_lag_policy_node_finds_the_sims_lag_from_odom_and_the_shot_clock(
         assert float(node[ns]["shot_lag"]) == pytest.approx(sim[ns]["shot_lag"], rel=1e-5, abs=1e-6)
     assert sum(sim[ns]["step"] == 0 for ns in both) >= 2  # shots restarted with the episodes
     assert max(abs(i["shot_lag"]) for i in sim.values()) > 0.1
+
+
+def test_a_drone_side_shot_starts_at_the_first_image_and_again_after_the_failsafe(
+        tmp_path: Path, procs, ros) -> None:
+    """shot_start first_image: the lag is omega t minus the /odom heading turned since the
+    first image, whichever of image and odometry comes first; a gap restarts the shot."""
+    checkpoint = make_checkpoint(tmp_path / "lag.safetensors", shot_lag=True)
+    period, omega, turn = 0.2, 0.5, 0.1
+    node = procs.node("orbit_policy.node", "-p", f"checkpoint:={checkpoint}",
+                      "-p", "shot_start:=first_image", "-p", f"shot_omega:={omega}",
+                      "-p", f"frame_period:={period}")
+    pubs = {role: ros.node.create_publisher(TOPICS[role].msg_type, TOPICS[role].name,
+                                            TOPICS[role].qos) for role in ("image", "odom")}
+    stats = record(ros, DiagnosticArray, "/policy/stats", STATS_QOS)
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
+                          and ros.node.count_publishers("/policy/stats") > 0, START_TIMEOUT), \
+        procs.output(node)
+    ros.spin_for(0.5)
+    rng = np.random.default_rng(0)
+
+    def shot(first: int, n: int) -> None:
+        for k in range(first, first + n):
+            ns = k * STEP_NS
+            msgs = [("odom", codecs.encode_odom(np.zeros(3), wrap_angle(3.0 + turn * k),
+                                                np.zeros(3), ns)), ("image", image(ns, rng))]
+            for role, msg in msgs[::1 if k % 2 else -1]:  # either order
+                pubs[role].publish(msg)
+            ros.spin_for(period / 2)
+
+    shot(10, 8)
+    ros.spin_for(6 * period)  # the failsafe: the next image starts a new shot
+    shot(30, 5)
+    ros.spin_for(0.5)
+    lags = {codecs.stamp_ns(m) // STEP_NS: float(stats_values(m)["shot_lag"]) for _, m in stats}
+    assert sorted(lags) == [*range(10, 18), *range(30, 35)], procs.output(node)
+    for k, lag in lags.items():
+        since = k - (10 if k < 30 else 30)
+        want = wrap_angle((omega * STEP_NS * 1e-9 - turn) * since)
+        assert lag == pytest.approx(want, abs=1e-5), k
+    code, out = procs.stop(node, signal.SIGINT, ros, 15.0)
+    assert code == 0, out
 
 
 def test_realtime_fly_with_record_starts_when_policy_and_recorder_are_ready(
