@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
 from orbit_cli.launch import blocked_run_code, split_env
@@ -39,9 +40,12 @@ def test_blocker_refuses_simulator_imports() -> None:
         "ROS_DOMAIN_ID": "3", "PATH": "/bin"}
 
 
-@pytest.mark.parametrize("backend", ["torch", "onnx"])
-def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backend: str) -> None:
-    ckpt = make_checkpoint(tmp_path / "p.safetensors")
+@pytest.mark.parametrize(("backend", "shot_lag"), [("torch", False), ("onnx", False),
+                                                   ("onnx", True)])
+def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backend: str,
+                                              shot_lag: bool) -> None:
+    """A shot-lag policy also needs /odom, the drone's own heading."""
+    ckpt = make_checkpoint(tmp_path / "p.safetensors", shot_lag=shot_lag)
     model = ckpt
     if backend != "torch":
         model = tmp_path / f"policy.{backend}"
@@ -49,8 +53,10 @@ def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backen
         export_policy(ckpt, backend, model, rng.integers(0, 256, (2, 84, 84, 3), np.uint8))
     procs.env = split_env(procs.env)
     node = procs.start("-c", blocked_run_code("orbit_policy.node"), "--ros-args",
-                       "-p", f"checkpoint:={model}", "-p", f"backend:={backend}")
+                       "-p", f"checkpoint:={model}", "-p", f"backend:={backend}",
+                       "-p", "shot_start:=first_image", "-p", "shot_omega:=0.3")
     pub = ros.node.create_publisher(Image, "/camera/image_raw", TOPICS["image"].qos)
+    odom = ros.node.create_publisher(Odometry, "/odom", TOPICS["odom"].qos)
     cmds: list[Twist] = []
     ros.node.create_subscription(Twist, "/cmd_vel", cmds.append, TOPICS["cmd_vel"].qos)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and
@@ -58,6 +64,7 @@ def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backen
         procs.output(node)
     rng = np.random.default_rng(0)
     for k in range(1, 6):  # sensor QoS is best effort: resend (new stamp) until answered
+        odom.publish(codecs.encode_odom(np.zeros(3), 0.1 * k, np.zeros(3), k * STEP_NS))
         pub.publish(codecs.encode_image(rng.integers(0, 256, (84, 84, 3), np.uint8), k * STEP_NS))
         if ros.spin_until(lambda: bool(cmds), 3.0):
             break
@@ -68,6 +75,7 @@ def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backen
     code, out = procs.wait(node, 5)
     assert code == 0, out
     assert f"backend {backend}" in out and "blocked" not in out
+    assert ("shot omega 0.3000 rad/s" in out) == shot_lag, out
 
 
 def _policy_process(tag: str) -> dict | None:
