@@ -116,7 +116,7 @@ def distill_loss(actor: Actor, buffer: ReplayBuffer, units: list[np.ndarray]) ->
     length = max(len(u) for u in units)
     slots = np.stack([np.pad(u, (0, length - len(u)), mode="edge") for u in units])
     mask = torch.from_numpy(np.arange(length)[None] < np.array([len(u) for u in units])[:, None])
-    mu, _ = actor(torch.from_numpy(buffer.obs[slots]))
+    mu, _ = actor(torch.from_numpy(buffer.obs[slots]), lag=torch.from_numpy(buffer.shot_lag[slots]))
     high = actor.action_high
     err = F.mse_loss(mu / high, torch.from_numpy(buffer.mpc_actions[slots]) / high,
                      reduction="none").mean(-1)
@@ -362,7 +362,7 @@ def collect_labelled_states(actor: Actor, policy_cfg: PolicyConfig, ddpg: DDPGCo
                     rows[k].append(v)
                 rows["target"].append(teacher.act(obs, info) / high)
                 rows["episode"].append(ep)
-                action = np.clip(controller.act(obs) + high * noise.sample(), -high, high)
+                action = np.clip(controller.act(obs, info) + high * noise.sample(), -high, high)
                 previous = action / high
                 obs, _, terminated, truncated, info = env.step(action)
                 done = terminated or truncated

@@ -35,14 +35,15 @@ from tests.conftest import short_scene_file
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A finished 4-episode training run in 12-step episodes (buffer and checkpoint)."""
+    """A finished 4-episode training run in 12-step episodes (buffer and checkpoint), of a
+    policy that also takes the shot lag (the fitted actors inherit it)."""
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("tiny_run")
     run = tmp / "run"
     Trainer(TrainConfig(scene=str(short_scene_file(tmp, 12)), episodes=4, out=str(run),
                         eval_every=4),
             DDPGConfig(learning_starts=16, batch_size=8, buffer_size=500),
-            PolicyConfig()).train(progress=False)
+            PolicyConfig(shot_lag=True)).train(progress=False)
     return run
 
 
