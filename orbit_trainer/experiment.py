@@ -228,10 +228,7 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
                 if any(r[k] is not None for r in sel) else None for k in keys}
             summary[ctrl][st]["n"] = len(sel)
     mpc_score = float(np.mean([summary["mpc"][st]["mean_reward"][0] for st in starts]))
-    distilled_done = all(run_info.get(f"distilled/seed{s}", {}).get("complete")
-                         for s in cfg.seeds)
-    default = (install_default_policy(cfg, rows) if cfg.install_default and distilled_done
-               else None)
+    installed = install_policies(cfg, rows, run_info) if cfg.install_default else {}
     curves = learning_curves(cfg, mpc_score, out)
 
     for name, label in NAMES.items():
@@ -243,7 +240,7 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
                                   title=f"{label} vs MPC from [{st}] (seed {cfg.seeds[0]})")
     result = {"scene": cfg.scene, "seeds": list(cfg.seeds), "summary": summary,
               "learning_curves": curves, "runs": run_info, "walls_this_call_s": walls or {},
-              "mpc_score": mpc_score, "default_policy": default,
+              "mpc_score": mpc_score, "installed_policies": installed,
               "episodes_to_mpc_level": {n: first_episode_reaching(curves.get(n), mpc_score)
                                         for n in CONTROLLERS[1:]},
               "machine": {"platform": platform.platform(), "processor": platform.processor(),
@@ -280,25 +277,42 @@ def copy_logs(run: Path, dest: Path) -> None:
             shutil.copyfile(run / name, dest / name)
 
 
-def install_default_policy(cfg: ExperimentConfig, rows: list[dict[str, Any]]) -> dict | None:
-    """Copy the last checkpoint of the best distilled seed to
-    ``orbit_policy/checkpoints/default.safetensors``, the policy used when none is named: of
-    the seeds that collide from neither start, the one with the best mean reward over both
-    (any seed if all collide)."""
+INSTALLED = {"distilled": "default.safetensors", "lag": "shot_lag.safetensors"}
+"""The policy files the best seed of a variant is copied to, next to DEFAULT_CHECKPOINT: the
+image-only policy used when none is named, and the shot-lag policy."""
+
+
+def install_policies(cfg: ExperimentConfig, rows: list[dict[str, Any]],
+                     run_info: dict[str, Any]) -> dict[str, dict]:
+    """Install the best seed of each variant of :data:`INSTALLED` whose runs are all
+    complete; what was installed, by variant."""
+    out = {}
+    for name, file in INSTALLED.items():
+        specs = [s for s in cfg.specs() if s.name == name]
+        if specs and all(run_info.get(f"{name}/seed{s.seed}", {}).get("complete")
+                         for s in specs):
+            out[name] = install_best_seed(cfg, rows, specs[0],
+                                          DEFAULT_CHECKPOINT.with_name(file))
+    return out
+
+
+def install_best_seed(cfg: ExperimentConfig, rows: list[dict[str, Any]], spec: RunSpec,
+                      dest: Path) -> dict[str, Any]:
+    """Copy the last checkpoint of the best seed of variant ``spec.name`` to ``dest``: of the
+    seeds that collide from neither start, the one with the best mean reward over both (any
+    seed if all collide)."""
     scores: dict[int, list[float]] = {}
     collided: set[int] = set()
     for r in rows:
-        if r["controller"] == "distilled":
+        if r["controller"] == spec.name:
             scores.setdefault(int(r["seed"]), []).append(float(r["mean_reward"]))
             if float(r["collisions"]) > 0:
                 collided.add(int(r["seed"]))
-    if not scores:
-        return None
     seed = max(scores, key=lambda s: (s not in collided, np.mean(scores[s])))
-    src = RunSpec("distilled", seed, cfg.distilled_episodes, ()).directory(Path(cfg.runs))
-    DEFAULT_CHECKPOINT.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src / "last.safetensors", DEFAULT_CHECKPOINT)
-    return {"seed": seed, "source": str(src / "last.safetensors"),
+    src = RunSpec(spec.name, seed, spec.episodes, ()).directory(Path(cfg.runs))
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src / "last.safetensors", dest)
+    return {"seed": seed, "source": str(src / "last.safetensors"), "installed": str(dest),
             "mean_reward": float(np.mean(scores[seed])), "collision_free": seed not in collided}
 
 
@@ -347,14 +361,14 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
               "## Trajectories (Figs. 1, 2)", ""]
     for f in sorted(Path(cfg.out).glob("trajectory_*.png")):
         lines.append(f"![{f.stem}]({f.name})")
-    d = result["default_policy"]
-    if not d:
-        lines += ["", "No default policy was installed: not every distilled run is complete "
-                  "(or `--no-install-default`)."]
-    else:
-        lines += ["", f"The committed default policy (`orbit_policy/checkpoints/default."
-                  f"safetensors`) is the last checkpoint of distilled seed {d['seed']}, the "
-                  f"seed whose final policy scores best here ({d['mean_reward']:.3f})"
+    installed = result["installed_policies"]
+    if not installed:
+        lines += ["", "No policy was installed: no variant of `orbit_trainer.experiment."
+                  "INSTALLED` has all its runs complete (or `--no-install-default`)."]
+    for name, d in installed.items():
+        lines += ["", f"`orbit_policy/checkpoints/{INSTALLED[name]}` is the last checkpoint "
+                  f"of {names[name]} seed {d['seed']}, the seed whose final policy scores best "
+                  f"here ({d['mean_reward']:.3f})"
                   + (" of those that do not collide." if d["collision_free"] else
                      "; every seed collides from some start.")]
     lines += ["", "## Runs", "", "Only complete runs (episodes = budget) enter the tables; "

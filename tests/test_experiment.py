@@ -65,14 +65,16 @@ def test_a_tiny_experiment_writes_its_report_and_resumes_as_a_no_op(short_scene,
     assert "| MPC-distilled DDPG |" in text and "--learning-starts 8" in text
     assert "λ 1, starts 8, normalise_q True" in text  # as the run's config.json has it
     assert "| distilled + shot lag input |" in text and "shot lag input |" in text
-    # The default policy is installed only once every distilled run is complete.
+    # A variant's best seed is installed only once all its runs are complete.
     installed = tmp_path / "default.safetensors"
     monkeypatch.setattr(experiment, "DEFAULT_CHECKPOINT", installed)
-    assert report(replace(cfg, distilled_episodes=3, install_default=True))[
-        "default_policy"] is None and not installed.exists()
-    assert report(replace(cfg, install_default=True))["default_policy"]["seed"] == 0
-    assert installed.read_bytes() == (tmp_path / "runs/distilled/seed0/last.safetensors"
-                                      ).read_bytes()
+    assert list(report(replace(cfg, distilled_episodes=3, install_default=True))[
+        "installed_policies"]) == ["lag"] and not installed.exists()
+    assert report(replace(cfg, install_default=True))["installed_policies"]["distilled"][
+        "seed"] == 0
+    for name, run in (("default", "distilled"), ("shot_lag", "lag")):
+        assert (tmp_path / f"{name}.safetensors").read_bytes() == (
+            tmp_path / f"runs/{run}/seed0/last.safetensors").read_bytes()
     # Run again: every run is complete, so nothing trains and the logs keep their rows.
     episodes = (tmp_path / "runs/distilled/seed0/episodes.csv").read_text()
     run_trainings(cfg)
