@@ -1,8 +1,8 @@
 """``orbit demo`` (``make demo``): the learned policy flies the Orbit shot through the real graph.
 
-1. ``orbit launch fly-compare`` from [0, 0]: the sim node and the policy node (images only,
-   the committed checkpoint) as separate processes over DDS, the teacher node computing a_MPC
-   alongside; the sim node writes the run's metrics;
+1. ``orbit launch fly-compare`` from [0, 0]: the sim node and the policy node (the committed
+   image-only checkpoint, or ``checkpoint``) as separate processes over DDS, the teacher node
+   computing a_MPC alongside; the sim node writes the run's metrics;
 2. the MPC teacher flies the same shot in-process, for its metrics alongside;
 3. a summary table, ``trajectory.png`` (both paths, top-down), ``scene.png`` and
    ``metrics.json``.
@@ -47,11 +47,13 @@ def summary_table(rows: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
-def fly_policy_through_graph(out: Path, scene: str, steps: int) -> dict[str, Any]:
+def fly_policy_through_graph(out: Path, scene: str, steps: int, checkpoint: Path,
+                             ) -> dict[str, Any]:
     """Run the fly-compare profile from DEMO_START; the sim node's first episode summary."""
     summary = out / "graph_summary.json"
     start = f"{DEMO_START[0]:g},{DEMO_START[1]:g}"
     cmd = [sys.executable, "-m", "orbit_cli.launch", "fly-compare", "--steps", str(steps),
+           "--set", f"policy.checkpoint={checkpoint}",
            "--set", f"sim.start={start}", "--set", f"sim.scene={scene}",
            "--set", f"teacher.scene={scene}", "--summary", str(summary),
            "--domain-id", str(os.getpid() % 100 + 1)]
@@ -60,20 +62,20 @@ def fly_policy_through_graph(out: Path, scene: str, steps: int) -> dict[str, Any
     return json.loads(summary.read_text())["episodes"][0]
 
 
-def run_demo(out: Path, scene: str = "paper") -> int:
+def run_demo(out: Path, scene: str = "paper", checkpoint: Path = DEFAULT_CHECKPOINT) -> int:
     """Fly, print the summary table, write the plots and ``metrics.json``."""
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     env = OrbitEnv(scene)
     results: dict[str, dict] = {}
     paths: list[tuple[str, np.ndarray]] = []
-    if DEFAULT_CHECKPOINT.exists():
-        episode = fly_policy_through_graph(out, scene, env.scene.max_steps)
+    if checkpoint.exists():
+        episode = fly_policy_through_graph(out, scene, env.scene.max_steps, checkpoint)
         label = f"policy (graph) from {list(DEMO_START)}"
         results[label] = {k: v for k, v in episode.items() if k != "positions"}
         paths.append((label, np.array(episode["positions"])))
     else:
-        print(f"no trained policy at {DEFAULT_CHECKPOINT}: the teacher flies alone "
+        print(f"no trained policy at {checkpoint}: the teacher flies alone "
               "(train one with `orbit experiment paper` or `orbit train`)")
     teacher = make_controller("mpc", env.scene)
     starts = [DEMO_START] if results else list(env.scene.starts)
@@ -83,7 +85,7 @@ def run_demo(out: Path, scene: str = "paper") -> int:
             r = run_episode(env, teacher, start, progress=bar)
         results[label] = r.metrics
         paths.append((label, r.positions))
-    title = "learned policy (images only) vs MPC teacher" if len(starts) == 1 else "MPC teacher"
+    title = f"learned policy ({checkpoint.stem}) vs MPC teacher" if results else "MPC teacher"
     plot_trajectories(env.scene, paths, out / "trajectory.png", title=title)
     plot_trajectories(env.scene, [], out / "scene.png", title=f"scene {env.scene.name!r}")
     (out / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -39,8 +39,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from orbit_cli.demo import run_demo
+    from orbit_policy.controller import DEFAULT_CHECKPOINT
 
-    return run_demo(Path(args.out), args.scene)
+    return run_demo(Path(args.out), args.scene,
+                    Path(args.checkpoint) if args.checkpoint else DEFAULT_CHECKPOINT)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -220,6 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the main job: fly the orbit from both paper starts")
     d.add_argument("--scene", default="paper")
     d.add_argument("--out", default="out/demo")
+    d.add_argument("--checkpoint", default="",
+                   help="policy file to fly (default: the committed image-only policy; "
+                        "orbit_policy/checkpoints/shot_lag.safetensors takes the shot lag)")
     d.set_defaults(func=cmd_demo)
 
     from orbit_policy.config import PolicyConfig
