@@ -171,6 +171,47 @@ def first_episode_reaching(curve: dict[str, Any] | None, level: float) -> float 
     return None
 
 
+TARGET_EPISODES = 100
+"""Our target: the learner at or above the MPC from every start within this many episodes."""
+
+
+def per_start_evals(d: Path) -> dict[int, dict[str, float]]:
+    """A run's evaluations: episode -> start -> mean reward."""
+    out: dict[int, dict[str, float]] = {}
+    for r in read_csv(d / "eval.csv"):
+        out.setdefault(int(r["episode"]), {})[r["start"]] = r["mean_reward"]
+    return out
+
+
+def target_check(cfg: ExperimentConfig, mpc: dict[str, float]) -> dict[str, Any]:
+    """Per variant: the seed-mean eval per start at TARGET_EPISODES, the first evaluated
+    episode at which that mean reaches the MPC's score of the start, and per seed the first
+    episode at which it is at or above the MPC from every start."""
+    out: dict[str, Any] = {}
+    for name in CONTROLLERS[1:]:
+        runs = {s.seed: per_start_evals(s.directory(Path(cfg.runs)))
+                for s in cfg.specs() if s.name == name}
+        runs = {seed: ev for seed, ev in runs.items() if ev}
+        if not runs:
+            continue
+        starts: dict[str, Any] = {}
+        for st, level in mpc.items():
+            eps = sorted({e for ev in runs.values() for e in ev if st in ev[e]})
+            means = {e: float(np.mean([ev[e][st] for ev in runs.values() if st in ev.get(e, {})]))
+                     for e in eps}
+            at = max((e for e in eps if e <= TARGET_EPISODES), default=None)
+            starts[st] = {"episode": at, "seed_mean": means.get(at),
+                          "first_at_mpc": next((e for e in eps if means[e] >= level), None)}
+        both = {seed: next((e for e in sorted(ev) if all(
+            ev[e].get(st, -np.inf) >= level for st, level in mpc.items())), None)
+            for seed, ev in runs.items()}
+        out[name] = {"starts": starts, "seeds_first_at_mpc_everywhere": both,
+                     "seeds_within_target": sum(e is not None and e <= TARGET_EPISODES
+                                                for e in both.values()),
+                     "seeds": len(runs)}
+    return out
+
+
 def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict[str, Any]:
     """Evaluate every finished run and the MPC, and write JSON, CSV, PNGs and a README."""
     out = Path(cfg.out)
@@ -242,7 +283,9 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
               "learning_curves": curves, "runs": run_info, "walls_this_call_s": walls or {},
               "mpc_score": mpc_score, "installed_policies": installed,
               "episodes_to_mpc_level": {n: first_episode_reaching(curves.get(n), mpc_score)
-                                        for n in CONTROLLERS[1:]},
+                                        for n in CONTROLLERS[1:] if n in curves},
+              "target": target_check(cfg, {st: summary["mpc"][st]["mean_reward"][0]
+                                           for st in starts}),
               "machine": {"platform": platform.platform(), "processor": platform.processor(),
                           "python": platform.python_version(),
                           "cpus": os.cpu_count()}}
@@ -358,7 +401,24 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
               "First evaluated episode at which the seed-mean eval score reaches it: "
               + ", ".join(f"{k}: {v if v is not None else 'never'}"
                           for k, v in result["episodes_to_mpc_level"].items()) + ".", "",
-              "## Trajectories (Figs. 1, 2)", ""]
+              f"## Our target: at or above the MPC from every start within {TARGET_EPISODES} "
+              "episodes", "",
+              "| controller | " + " | ".join(
+                  f"[{st}] seed mean at ep. ≤ {TARGET_EPISODES} | [{st}] first ep. ≥ MPC"
+                  for st in starts) + " | seeds ≥ MPC everywhere by ep. "
+              f"{TARGET_EPISODES} | per seed: first ep. ≥ MPC everywhere |",
+              "| --- | " + " | ".join("--- | ---" for _ in starts) + " | --- | --- |"]
+    for name, t in result["target"].items():
+        cells = []
+        for st in starts:
+            c = t["starts"][st]
+            mean = "n/a" if c["seed_mean"] is None else f"{c['seed_mean']:.3f} (ep. {c['episode']})"
+            cells += [mean, str(c["first_at_mpc"] or "never")]
+        seeds = ", ".join(f"{s}: {e or 'never'}" for s, e in
+                          t["seeds_first_at_mpc_everywhere"].items())
+        lines.append(f"| {names[name]} | " + " | ".join(cells)
+                     + f" | {t['seeds_within_target']} of {t['seeds']} | {seeds} |")
+    lines += ["", "## Trajectories (Figs. 1, 2)", ""]
     for f in sorted(Path(cfg.out).glob("trajectory_*.png")):
         lines.append(f"![{f.stem}]({f.name})")
     installed = result["installed_policies"]

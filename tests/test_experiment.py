@@ -65,6 +65,10 @@ def test_a_tiny_experiment_writes_its_report_and_resumes_as_a_no_op(short_scene,
     assert "| MPC-distilled DDPG |" in text and "--learning-starts 8" in text
     assert "λ 1, starts 8, normalise_q True" in text  # as the run's config.json has it
     assert "| distilled + shot lag input |" in text and "shot lag input |" in text
+    target = result["target"]
+    assert sorted(target) == ["baseline", "distilled", "lag", "smooth"]
+    assert target["lag"]["seeds"] == 1 and set(target["lag"]["starts"]) == {"0,0", "0,20"}
+    assert "## Our target: at or above the MPC from every start within 100 episodes" in text
     # A variant's best seed is installed only once all its runs are complete.
     installed = tmp_path / "default.safetensors"
     monkeypatch.setattr(experiment, "DEFAULT_CHECKPOINT", installed)
