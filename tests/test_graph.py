@@ -182,8 +182,10 @@ def test_fly_profile_policy_sees_only_the_image(tmp_path: Path, procs, ros, ros_
                                                 checkpoint: Path) -> None:
     cmds = record(ros, Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
     summary = tmp_path / "summary.json"
+    # The settle time before step 0 leaves this observer time to discover the policy node
+    # even on a loaded machine (a lockstep run of 150 steps may take only a second or two).
     proc = launch(procs, ros_domain, "fly", "--set", f"policy.checkpoint={checkpoint}",
-                  "--set", "sim.mode=lockstep", "--set", "sim.lockstep_settle=2.0",
+                  "--set", "sim.mode=lockstep", "--set", "sim.lockstep_settle=6.0",
                   "--steps", "150", "--summary", str(summary))
     topics: dict[str, list[str]] = {}
 
