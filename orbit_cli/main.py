@@ -81,6 +81,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                            distilled_episodes=args.distilled_episodes,
                            baseline_episodes=args.baseline_episodes,
                            smooth_episodes=args.smooth_episodes, lag_episodes=args.lag_episodes,
+                           lag_distill_lambda=args.lag_distill_lambda,
                            runs=args.runs, out=args.out,
                            jobs=args.jobs, distill_lambda=args.distill_lambda,
                            learning_starts=args.learning_starts,
@@ -288,6 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--smooth-episodes", type=int, default=ExperimentConfig.smooth_episodes)
     x.add_argument("--lag-episodes", type=int, default=ExperimentConfig.lag_episodes,
                    help="distilled runs with the shot-lag input (0 skips them)")
+    x.add_argument("--lag-distill-lambda", type=float,
+                   default=ExperimentConfig.lag_distill_lambda, help="λ of the shot-lag runs")
     x.add_argument("--runs", default=ExperimentConfig.runs)
     x.add_argument("--out", default=ExperimentConfig.out)
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)

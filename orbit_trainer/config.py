@@ -236,6 +236,11 @@ class ExperimentConfig:
     lag_episodes: int = 150
     """Episode budget of the distilled runs that also take the onboard shot-lag estimate
     (``--shot-lag``; our target: >= MPC from both starts within 100 episodes); 0 skips them."""
+    lag_distill_lambda: float = 5.0
+    """λ of eq. 7 for the shot-lag runs. With the lag the MPC's action can be imitated almost
+    exactly (``orbit imitate --oracle``: held-out loss 0.025), so a heavier pull towards it
+    pays: in the seed-0 trials (results/trials) λ 5 scored 1.28 / 1.21 at episode 100 against
+    λ 1's 1.17 / 1.08 (λ 10: 1.29 / 1.22)."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"
@@ -273,16 +278,18 @@ class ExperimentConfig:
         still has complete sets."""
         common = ("--eval-every", str(self.eval_every),
                   "--learning-starts", str(self.learning_starts))
-        lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}",
-               "--ou-sigma", f"{self.ou_sigma:g}",
-               *(("--normalise-q",) if self.normalise_q else ()))
+        distilled = ("--ou-sigma", f"{self.ou_sigma:g}",
+                     *(("--normalise-q",) if self.normalise_q else ()))
+        lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}", *distilled)
+        lag = (*common, "--distill-lambda", f"{self.lag_distill_lambda:g}", *distilled,
+               "--shot-lag")
         smooth = (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
                   "--batch-size", str(self.smooth_batch_size),
                   "--train-every", str(self.smooth_train_every))
         out = []
         for s in self.seeds:
             out.append(RunSpec("smooth", s, self.smooth_episodes, smooth))
-            out.append(RunSpec("lag", s, self.lag_episodes, (*lam, "--shot-lag")))
+            out.append(RunSpec("lag", s, self.lag_episodes, lag))
             out.append(RunSpec("distilled", s, self.distilled_episodes, lam))
             out.append(RunSpec("baseline", s, self.baseline_episodes, (*common, "--baseline")))
         return [s for s in out if s.episodes > 0]

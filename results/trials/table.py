@@ -5,7 +5,9 @@ the sigma 0.2 experiment's distilled runs of seeds 0-2 (``experiment_sigma02/dis
 updates from step 250, Q normalisation) with the ``orbit train`` defaults on the same seeds
 (``default_seed*``: updates from step 1000, no normalisation) and the single
 Q-normalisation trial (``norm``, seed 0). The second compares the exploration noise, memory
-and phase-lag trials over 150 episodes; the third gives each of those runs per start.
+and phase-lag trials over 150 episodes; the third gives each of those runs per start. The
+fourth and fifth do the same for the shot-lag input (``--shot-lag``) with a heavier
+distillation weight and more updates per step.
 """
 
 from __future__ import annotations
@@ -39,6 +41,16 @@ NOISE_AND_MEMORY = {
                                             "eval.csv" for s in ALL_SEEDS],
     "feed-forward + phase-lag patch, σ 0.1": [HERE / f"shot_lag_seed{s}" / "eval.csv"
                                                for s in ALL_SEEDS],
+}
+LAG_LOGS = HERE.parent / "paper_lag" / "logs" / "lag"
+SHOT_LAG_INPUT = {
+    "shot-lag input, λ 1 (results/paper_lag)": [LAG_LOGS / f"seed{s}" / "eval.csv"
+                                               for s in ALL_SEEDS],
+    "λ 1, 2 updates per step": [HERE / f"lag_utd2_seed{s}" / "eval.csv" for s in ALL_SEEDS],
+    "λ 5": [HERE / f"lag_lambda5_seed{s}" / "eval.csv" for s in ALL_SEEDS],
+    "λ 10": [HERE / f"lag_lambda10_seed{s}" / "eval.csv" for s in ALL_SEEDS],
+    "λ 5, 2 updates per step": [HERE / f"lag_lambda5_utd2_seed{s}" / "eval.csv"
+                                for s in ALL_SEEDS],
 }
 PAPER_RESULTS = HERE.parent / "paper" / "results.json"
 """The experiment's report: the MPC's mean reward per start (Table I) comes from it."""
@@ -108,6 +120,10 @@ def main() -> None:
     by_episode(NOISE_AND_MEMORY, 150)
     print()
     runs_per_start(NOISE_AND_MEMORY)
+    print()
+    by_episode(SHOT_LAG_INPUT, 150)
+    print()
+    runs_per_start(SHOT_LAG_INPUT)
 
 
 if __name__ == "__main__":
