@@ -44,10 +44,10 @@ NOISE_AND_MEMORY = {
 }
 LAG_LOGS = HERE.parent / "paper_lag" / "logs" / "lag"
 SHOT_LAG_INPUT = {
-    "shot-lag input, λ 1 (results/paper_lag)": [LAG_LOGS / f"seed{s}" / "eval.csv"
-                                               for s in ALL_SEEDS],
+    "shot-lag input, λ 1": [HERE / "lag_lambda1" / f"seed{s}" / "eval.csv" for s in ALL_SEEDS],
     "λ 1, 2 updates per step": [HERE / f"lag_utd2_seed{s}" / "eval.csv" for s in ALL_SEEDS],
-    "λ 5": [HERE / f"lag_lambda5_seed{s}" / "eval.csv" for s in ALL_SEEDS],
+    "λ 5 (the experiment, results/paper_lag)": [LAG_LOGS / f"seed{s}" / "eval.csv"
+                                                for s in ALL_SEEDS],
     "λ 10": [HERE / f"lag_lambda10_seed{s}" / "eval.csv" for s in ALL_SEEDS],
     "λ 5, 2 updates per step": [HERE / f"lag_lambda5_utd2_seed{s}" / "eval.csv"
                                 for s in ALL_SEEDS],
