@@ -144,13 +144,18 @@ def test_the_sims_record_of_the_executed_command_decides_the_action() -> None:
     assert [key(t) for t in again] == [key(t) for t in ordered] and not asm.dropped
 
 
-def test_a_step_info_action_must_be_three_finite_floats() -> None:
+def test_a_step_info_action_and_shot_lag_must_be_finite_floats() -> None:
     info = {"episode": 0, "step": 3, "action_x": 1.0, "action_y": -0.5, "action_z": 0.0}
     assert StepInfo.from_dict(info).action == (1.0, -0.5, 0.0)
     for bad in ({"action_z": None}, {"action_y": 1}, {"action_x": math.nan}):
         with pytest.raises(ValueError, match="action"):
             StepInfo.from_dict({**info, **bad})
     assert StepInfo.from_dict({"episode": 0, "step": 0}).action is None
+    assert StepInfo.from_dict({**info, "shot_lag": -0.25}).shot_lag == -0.25
+    assert StepInfo.from_dict(info).shot_lag is None
+    for bad in ("0.1", math.inf, 1):
+        with pytest.raises(ValueError, match="shot_lag"):
+            StepInfo.from_dict({**info, "shot_lag": bad})
 
 
 def test_stale_and_late_pieces_are_dropped_and_counted() -> None:
