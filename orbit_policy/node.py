@@ -171,6 +171,9 @@ class PolicyNode(OrbitNode):
 
     def join(self, ns: int, **part: Any) -> None:
         """Collect a stamp's image, odometry (and step info); act once all are in."""
+        if "image" in part and ns < self.last_ns:  # a restarted stream: drop the old one's
+            for old in [s for s in self.pending if s > ns]:  # parts it would reach again
+                del self.pending[old]
         parts = self.pending.setdefault(ns, {})
         parts.update(part)
         while len(self.pending) > MAX_PENDING:
