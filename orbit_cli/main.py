@@ -82,6 +82,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                            baseline_episodes=args.baseline_episodes,
                            smooth_episodes=args.smooth_episodes, lag_episodes=args.lag_episodes,
                            lag_distill_lambda=args.lag_distill_lambda,
+                           lag_updates_per_step=args.lag_updates_per_step,
                            runs=args.runs, out=args.out,
                            jobs=args.jobs, distill_lambda=args.distill_lambda,
                            learning_starts=args.learning_starts,
@@ -291,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="distilled runs with the shot-lag input (0 skips them)")
     x.add_argument("--lag-distill-lambda", type=float,
                    default=ExperimentConfig.lag_distill_lambda, help="λ of the shot-lag runs")
+    x.add_argument("--lag-updates-per-step", type=int,
+                   default=ExperimentConfig.lag_updates_per_step,
+                   help="minibatch updates per step of the shot-lag runs")
     x.add_argument("--runs", default=ExperimentConfig.runs)
     x.add_argument("--out", default=ExperimentConfig.out)
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)

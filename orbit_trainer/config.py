@@ -233,14 +233,20 @@ class ExperimentConfig:
     smooth_episodes: int = 200
     """Episode budget of the smooth + recurrent runs (σ_smooth = 0.2, GRU), one per seed;
     0 skips them."""
-    lag_episodes: int = 150
+    lag_episodes: int = 100
     """Episode budget of the distilled runs that also take the onboard shot-lag estimate
-    (``--shot-lag``; our target: >= MPC from both starts within 100 episodes); 0 skips them."""
+    (``--shot-lag``): our target, >= MPC from both starts within 100 episodes; 0 skips them."""
     lag_distill_lambda: float = 5.0
     """λ of eq. 7 for the shot-lag runs. With the lag the MPC's action can be imitated almost
     exactly (``orbit imitate --oracle``: held-out loss 0.025), so a heavier pull towards it
     pays: in the seed-0 trials (results/trials) λ 5 scored 1.28 / 1.21 at episode 100 against
-    λ 1's 1.17 / 1.08 (λ 10: 1.29 / 1.22)."""
+    λ 1's 1.17 / 1.08 (λ 10: 1.29 / 1.22); over five seeds of 150 episodes 1.24 ± 0.01
+    against 1.07 ± 0.19 at episode 100."""
+    lag_updates_per_step: int = 2
+    """Minibatch updates per environment step of the shot-lag runs. With λ 5, five seeds of
+    100 episodes (results/trials): 1 update per step reaches the MPC from both starts at no
+    evaluation up to episode 100, 2 updates per step on three seeds (at a little under twice
+    the wall time)."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"
@@ -282,7 +288,7 @@ class ExperimentConfig:
                      *(("--normalise-q",) if self.normalise_q else ()))
         lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}", *distilled)
         lag = (*common, "--distill-lambda", f"{self.lag_distill_lambda:g}", *distilled,
-               "--shot-lag")
+               "--shot-lag", "--updates-per-step", str(self.lag_updates_per_step))
         smooth = (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
                   "--batch-size", str(self.smooth_batch_size),
                   "--train-every", str(self.smooth_train_every))

@@ -304,7 +304,8 @@ def run_settings(path: Path) -> str:
     return (f"λ {ddpg['distill_lambda']:g}, starts {ddpg['learning_starts']}, "
             f"normalise_q {ddpg.get('normalise_q', False)}, OU σ {ddpg['ou_sigma']:g}, "
             f"batch {ddpg['batch_size']}, "
-            f"train_every {ddpg.get('train_every', 1)}, {policy['recurrent']}, "
+            f"train_every {ddpg.get('train_every', 1)}, "
+            f"updates/step {ddpg.get('updates_per_step', 1)}, {policy['recurrent']}, "
             f"σ_smooth {smooth}" + (", shot lag input" if policy.get("shot_lag") else ""))
 
 

@@ -46,11 +46,10 @@ LAG_LOGS = HERE.parent / "paper_lag" / "logs" / "lag"
 SHOT_LAG_INPUT = {
     "shot-lag input, λ 1": [HERE / "lag_lambda1" / f"seed{s}" / "eval.csv" for s in ALL_SEEDS],
     "λ 1, 2 updates per step": [HERE / f"lag_utd2_seed{s}" / "eval.csv" for s in ALL_SEEDS],
-    "λ 5 (the experiment, results/paper_lag)": [LAG_LOGS / f"seed{s}" / "eval.csv"
-                                                for s in ALL_SEEDS],
+    "λ 5": [HERE / "lag_lambda5" / f"seed{s}" / "eval.csv" for s in ALL_SEEDS],
     "λ 10": [HERE / f"lag_lambda10_seed{s}" / "eval.csv" for s in ALL_SEEDS],
-    "λ 5, 2 updates per step": [HERE / f"lag_lambda5_utd2_seed{s}" / "eval.csv"
-                                for s in ALL_SEEDS],
+    "λ 5, 2 updates per step (the experiment, results/paper_lag)": [
+        LAG_LOGS / f"seed{s}" / "eval.csv" for s in ALL_SEEDS],
 }
 PAPER_RESULTS = HERE.parent / "paper" / "results.json"
 """The experiment's report: the MPC's mean reward per start (Table I) comes from it."""
