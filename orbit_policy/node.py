@@ -33,7 +33,6 @@ Onboard: imports rclpy, the message packages, orbit_msgs_py, orbit_policy, torch
 from __future__ import annotations
 
 import time
-from collections import OrderedDict
 from typing import Any
 
 import numpy as np
@@ -55,13 +54,11 @@ from orbit_msgs_py.validate import MessageError
 from orbit_policy.checkpoint import CheckpointError
 from orbit_policy.controller import BACKENDS, load_controller
 from orbit_policy.export import ExportError
-from orbit_policy.shot import ShotProgress, orbit_omega
+from orbit_policy.shot import ShotLagJoin, orbit_omega
 
 STATS_TOPIC = "/policy/stats"
 WARN_THROTTLE_S = 2.0
 SHOT_STARTS = ("step_info", "first_image")
-MAX_PENDING = 16
-"""Stamps kept while their image, odometry and step info are joined."""
 
 
 class PolicyNode(OrbitNode):
@@ -84,16 +81,17 @@ class PolicyNode(OrbitNode):
         except (FileNotFoundError, CheckpointError, ExportError) as exc:
             raise NodeStartError(str(exc)) from None
         self.size = self.controller.cfg.image_size
-        self.shot: ShotProgress | None = None
+        self.shot: ShotLagJoin | None = None
         self.shot_start = self.param("shot_start", "step_info",
                                      f"shot-lag policies: when a shot starts, one of {SHOT_STARTS}")
         omega = self.param("shot_omega", 0.0, "shot-lag policies: reference angular speed "
                            "(rad/s, > 0 counter-clockwise); 0 = the orbit of the policy's scene")
         if self.controller.cfg.shot_lag:
-            self.shot = ShotProgress(omega or self.scene_omega())
             if self.shot_start not in SHOT_STARTS:
                 raise NodeStartError(f"shot_start must be one of {SHOT_STARTS}, "
                                      f"got {self.shot_start!r}")
+            self.shot = ShotLagJoin(omega or self.scene_omega(),
+                                    wait_for_step=self.shot_start == "step_info")
 
         self.cmd_pub = self.contract_publisher("cmd_vel")
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
@@ -109,8 +107,6 @@ class PolicyNode(OrbitNode):
         self.last_zero_t = 0.0
         self.failsafe = False
         self.bad_msgs = 0
-        self.pending: OrderedDict[int, dict[str, Any]] = OrderedDict()
-        self.shot_ns: int | None = None
         self.get_logger().info(f"policy {self.controller.cfg}, backend {backend}, "
                                f"{threads} thread(s)" + (
                                    f", shot omega {self.shot.omega:.4f} rad/s, shots start at "
@@ -150,7 +146,7 @@ class PolicyNode(OrbitNode):
         except MessageError as exc:
             self.reject("odom", exc)
             return
-        self.join(ns, yaw=yaw)
+        self.join(ns, heading=yaw)
 
     def on_info(self, msg: DiagnosticArray) -> None:
         try:
@@ -170,37 +166,16 @@ class PolicyNode(OrbitNode):
     # --- the shot lag ------------------------------------------------------------------------
 
     def join(self, ns: int, **part: Any) -> None:
-        """Collect a stamp's image, odometry (and step info); act once all are in."""
-        if "image" in part and ns < self.last_ns:  # a restarted stream: drop the old one's
-            for old in [s for s in self.pending if s > ns]:  # parts it would reach again
-                del self.pending[old]
-        parts = self.pending.setdefault(ns, {})
-        parts.update(part)
-        while len(self.pending) > MAX_PENDING:
-            self.pending.popitem(last=False)
-        needs = ("image", "yaw", "step") if self.shot_start == "step_info" else ("image", "yaw")
-        if not all(k in parts for k in needs) or ns == self.last_ns:
+        """Hand a part of stamp ``ns`` to the join; act on the stamp once it is complete."""
+        ready = self.shot.add(ns, **part)
+        if ready is None:
             return
-        for stale in [s for s in self.pending if s <= ns]:
-            del self.pending[stale]
-        obs, t0 = parts["image"]
-        self.act(ns, obs, t0, {"shot_lag": self.shot_lag(ns, parts["yaw"], parts.get("step"))})
-
-    def shot_lag(self, ns: int, heading: float, step: int | None) -> float:
-        """The lag at stamp ``ns``; a shot starts at step 0, or, without step infos, at the
-        first image of a stream."""
-        fresh = self.shot_ns is None or ns < self.last_ns or self.failsafe
-        if step == 0 or (step is None and fresh):
-            self.shot.reset(heading)
-            self.shot_ns = ns
+        if ready.joined_mid_shot:
+            self.get_logger().warn("joined a shot after its step 0: its lag counts from here")
+        if ready.shot_started:
             self.controller.reset()
-        elif self.shot_ns is None or ns < self.shot_ns:
-            self.get_logger().warn(f"joined a shot at its step {step}: its lag counts from here")
-            self.shot.reset(heading)
-            self.shot_ns = ns
-        else:
-            self.shot.update(heading)
-        return self.shot.lag(codecs.ns_to_sec(ns - self.shot_ns))
+        obs, t0 = ready.image
+        self.act(ns, obs, t0, {"shot_lag": ready.lag})
 
     # --- acting -------------------------------------------------------------------------------
 
@@ -233,6 +208,8 @@ class PolicyNode(OrbitNode):
             self.cmd_pub.publish(Twist())
             self.last_zero_t = now
         self.failsafe = True
+        if self.shot is not None:
+            self.shot.new_stream()
         self.get_logger().warn(f"no image for {age:.1f} s: commanding zero velocity",
                                throttle_duration_sec=WARN_THROTTLE_S)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 
 def wrap_angle(a: float) -> float:
@@ -54,3 +55,82 @@ class ShotProgress:
     def lag(self, t: float) -> float:
         """Estimated phase lag (rad, wrapped) at ``t`` seconds into the shot."""
         return wrap_angle(self.omega * t - self.turned)
+
+
+@dataclass(frozen=True)
+class LaggedImage:
+    """An image ready to act on, with the shot lag of its stamp."""
+
+    ns: int
+    """The stamp (int ns)."""
+    image: Any
+    """What was passed as the image part (the node's decoded image and receipt time)."""
+    lag: float
+    """Estimated phase lag at the stamp (rad)."""
+    shot_started: bool
+    """This stamp starts a shot (the recurrent state should start afresh)."""
+    joined_mid_shot: bool = False
+    """The first stamp seen was not a shot's step 0: the lag counts from here."""
+
+
+@dataclass
+class ShotLagJoin:
+    """Joins each image with the heading (and, in the sim, the step index) of its stamp, in
+    any arrival order, and gives its shot lag: the onboard half of the policy node.
+
+    A shot starts at step 0 when steps are given (``wait_for_step``), else at the first image
+    of a stream: the first one, one older than the last (a restarted source), or the next after
+    :meth:`new_stream` (the node's failsafe). At most ``max_pending`` stamps are kept.
+    """
+
+    omega: float
+    """Signed angular speed of the reference (rad/s), > 0 counter-clockwise."""
+    wait_for_step: bool
+    """Each stamp also waits for its step index, and shots start at step 0."""
+    max_pending: int = 16
+    progress: ShotProgress = field(init=False)
+    _pending: dict[int, dict[str, Any]] = field(default_factory=dict, init=False, repr=False)
+    _last_ns: int = field(default=-1, init=False, repr=False)
+    _shot_ns: int | None = field(default=None, init=False, repr=False)
+    _fresh: bool = field(default=True, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.progress = ShotProgress(self.omega)
+
+    def new_stream(self) -> None:
+        """The image stream broke off (failsafe): without step indices, the next image
+        starts a shot."""
+        self._fresh = True
+
+    def add(self, ns: int, *, image: Any = None, heading: float | None = None,
+            step: int | None = None) -> LaggedImage | None:
+        """Store the given parts of stamp ``ns``; the stamp's image and lag once it is
+        complete (each stamp once), else None."""
+        if image is not None and ns < self._last_ns:  # a restarted source: drop the old
+            for old in [s for s in self._pending if s > ns]:  # parts it would reach again
+                del self._pending[old]
+        parts = self._pending.setdefault(ns, {})
+        parts.update({k: v for k, v in (("image", image), ("heading", heading), ("step", step))
+                      if v is not None})
+        while len(self._pending) > self.max_pending:
+            del self._pending[next(iter(self._pending))]  # the oldest inserted
+        needs = ("image", "heading", "step") if self.wait_for_step else ("image", "heading")
+        if ns == self._last_ns or not all(k in parts for k in needs):
+            return None
+        for done in [s for s in self._pending if s <= ns]:
+            del self._pending[done]
+        return self._lagged(ns, parts)
+
+    def _lagged(self, ns: int, parts: dict[str, Any]) -> LaggedImage:
+        step, heading = parts.get("step"), parts["heading"]
+        fresh = self._fresh or ns < self._last_ns
+        started = step == 0 or (step is None and fresh)
+        mid_shot = not started and (self._shot_ns is None or ns < self._shot_ns)
+        if started or mid_shot:
+            self.progress.reset(heading)
+            self._shot_ns = ns
+        else:
+            self.progress.update(heading)
+        self._last_ns, self._fresh = ns, False
+        lag = self.progress.lag((ns - self._shot_ns) / 1e9)
+        return LaggedImage(ns, parts["image"], lag, started, mid_shot)

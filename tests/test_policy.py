@@ -23,6 +23,7 @@ from orbit_policy.checkpoint import (
 )
 from orbit_policy.config import PolicyConfig
 from orbit_policy.nets import Actor, Critic, count_parameters
+from orbit_policy.shot import ShotLagJoin
 
 HIGH = torch.tensor([3.0, 3.0, 1.5])
 
@@ -309,3 +310,43 @@ def test_shot_lag_is_a_second_input_of_both_nets(recurrent: str) -> None:
     assert PolicyConfig.from_dict(PolicyConfig(shot_lag=True).to_dict()).shot_lag
     with pytest.raises(ValueError, match="shot_lag"):
         PolicyConfig(shot_lag=1)
+
+
+def test_shot_lag_join_pairs_image_and_heading_in_any_order_and_starts_shots() -> None:
+    """first-image shots: omega t minus the heading turned since the shot's first image."""
+    step, omega, turn = 400_000_000, 0.5, 0.1
+    join = ShotLagJoin(omega, wait_for_step=False)
+    lags = {}
+    for k in range(5):
+        ns = (10 + k) * step
+        first, second = ({"heading": 1.0 + turn * k}, {"image": k}) if k % 2 else \
+            ({"image": k}, {"heading": 1.0 + turn * k})
+        assert join.add(ns, **first) is None  # waits for the other part
+        ready = join.add(ns, **second)
+        assert ready.image == k and ready.shot_started == (k == 0)
+        lags[k] = ready.lag
+        assert join.add(ns, image=k, heading=0.0) is None  # a stamp is answered once
+    for k, lag in lags.items():
+        assert lag == pytest.approx((omega * 0.4 - turn) * k, abs=1e-12)
+    join.new_stream()  # the failsafe: the next image starts a shot
+    assert join.add(20 * step, image="a", heading=2.0).shot_started
+    assert join.add(21 * step, image="b", heading=2.0).lag == pytest.approx(omega * 0.4)
+    restarted = join.add(3 * step, image="c", heading=0.5)  # an older stamp: a new source
+    assert restarted.shot_started and restarted.lag == 0.0
+
+
+def test_shot_lag_join_with_steps_starts_shots_at_step_zero() -> None:
+    step = 400_000_000
+    join = ShotLagJoin(0.5, wait_for_step=True)
+    assert join.add(5 * step, image=0, heading=0.0) is None  # waits for the step index too
+    mid = join.add(5 * step, step=3)
+    assert mid.joined_mid_shot and not mid.shot_started and mid.lag == 0.0
+    assert join.add(6 * step, image=1, heading=0.0, step=4).lag == pytest.approx(0.2)
+    start = join.add(7 * step, image=2, heading=0.3, step=0)  # the next episode
+    assert start.shot_started and start.lag == 0.0
+    join.new_stream()  # with steps, a gap does not restart the shot
+    later = join.add(9 * step, image=3, heading=0.3, step=2)
+    assert not later.shot_started and later.lag == pytest.approx(0.4)
+    for k in range(40):  # incomplete stamps are kept only up to max_pending
+        join.add((100 + k) * step, heading=0.0)
+    assert join.add(100 * step, image=4, step=93) is None and len(join._pending) <= 16
