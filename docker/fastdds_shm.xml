@@ -1,7 +1,9 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!--
   Fast DDS profile for camera images larger than 84x84 (see docs/deploy.md): a 16 MB
-  shared-memory segment instead of the default 0.5 MB, plus UDPv4 for peers on other hosts.
+  shared-memory segment instead of the default 0.5 MB, plus UDPv4 for peers on other hosts,
+  and the orbit nodes' 100 ms heartbeat of reliable writers (orbit_msgs_py/fastdds_profile.xml),
+  which a profile file of one's own replaces.
   Jazzy (Fast DDS 2.14) reads it from FASTRTPS_DEFAULT_PROFILES_FILE; Fast DDS 3
   (Kilted and later) from FASTDDS_DEFAULT_PROFILES_FILE.
 -->
@@ -26,4 +28,12 @@
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
+  <publisher profile_name="orbit_default_publisher" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </publisher>
 </profiles>

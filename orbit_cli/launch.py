@@ -12,9 +12,12 @@ The sim's start-up barrier (parameter ``wait_for_subscribers``, unless the profi
 ``--set`` gives it) is the number of launched nodes that subscribe to the camera image: the
 policy and trainer nodes, and a recorder that records the image. They subscribe once their
 imports and checkpoint are loaded, so the sim starts its clock and step 0 only when they are
-ready and a recorder sees the whole run, in both modes. ``--split`` changes nothing here: the
-split policy node is still started by this launcher. A consumer started elsewhere (another
-container or machine) is not counted; set ``sim.wait_for_subscribers`` to the total then.
+ready and a recorder sees the whole run, in both modes. When a launched node flies (the
+policy, the trainer, the teacher with ``fly``), the sim also waits for its /cmd_vel publisher
+(``wait_for_command``), so that the answer to step 0 is not lost. ``--split`` changes
+nothing here: the split policy node is still started by this launcher. A consumer started
+elsewhere (another container or machine) is not counted; set ``sim.wait_for_subscribers`` to
+the total then.
 
 Every process gets ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` (LOCALHOST unless
 told otherwise) and its own process group, so a Ctrl-C reaches the launcher only. ``--split``
@@ -65,6 +68,8 @@ SIM_MODULE = "orbit_sim.node"
 RECORDER_MODULE = "orbit_msgs_py.recorder"
 IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node")
 """Modules whose node always subscribes to the camera image (the recorder: see its topics)."""
+TEACHER_MODULE = "orbit_mpc.node"
+"""The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
 
 
 class LaunchError(Exception):
@@ -173,13 +178,23 @@ def subscribes_image(spec: NodeSpec) -> bool:
         return False  # the recorder itself will refuse to start, naming the topic
 
 
+def publishes_command(spec: NodeSpec) -> bool:
+    """Whether the node flies the UAV: publishes /cmd_vel (the teacher only with ``fly``)."""
+    if spec.module == TEACHER_MODULE:
+        return spec.params.get("fly") is True
+    return spec.module in IMAGE_SUBSCRIBERS
+
+
 def set_start_barrier(profile: Profile) -> None:
-    """Make each sim wait for the profile's image subscribers (``wait_for_subscribers``),
-    unless the profile or an override sets it."""
+    """Make each sim wait for the profile's image subscribers (``wait_for_subscribers``) and,
+    when a launched node flies, for its /cmd_vel publisher (``wait_for_command``), unless the
+    profile or an override sets them."""
     count = sum(subscribes_image(spec) for spec in profile.nodes)
+    flies = any(publishes_command(spec) for spec in profile.nodes)
     for spec in profile.nodes:
         if spec.module == SIM_MODULE:
             spec.params.setdefault("wait_for_subscribers", count)
+            spec.params.setdefault("wait_for_command", flies)
 
 
 def module_exists(name: str) -> bool:

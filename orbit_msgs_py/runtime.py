@@ -14,6 +14,11 @@ rclpy 7.1.4): per message it costs a fraction of the Python ``SingleThreadedExec
 Set ``ORBIT_EXECUTOR=single`` to use the latter. After start-up the objects allocated so far
 are moved out of the garbage collector's reach (``gc.freeze``), which keeps full collections,
 and so latency spikes, short.
+
+Fast DDS's reliable writers announce what they sent (heartbeat) every 3 s by default, and a
+subscriber acknowledges only when asked, so waiting for the acknowledgement of a last message
+took up to 3 s. :func:`run` points Fast DDS at ``FASTDDS_PROFILE`` (heartbeats every 100 ms)
+unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` already names a profile file of the user's.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -48,7 +54,12 @@ from orbit_msgs_py.contract import TOPICS
 SPIN_TIMEOUT_S = 0.1
 """Longest time the spin loop waits before it looks at the stop flag again."""
 ACK_TIMEOUT_S = 0.5
-"""How long a final command waits for its reliable subscribers' acknowledgements."""
+"""How long a final command waits for its reliable subscribers' acknowledgements (five
+heartbeat periods of ``FASTDDS_PROFILE``)."""
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
+"""Fast DDS defaults of the orbit nodes: reliable writers send a heartbeat every 100 ms."""
+FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+"""The variable Fast DDS 2.x (ROS 2 Jazzy) reads its default XML profile file from."""
 STATS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 """Per-step statistics: reliable with a deep history, so a slow observer misses none."""
 EXECUTOR_ENV = "ORBIT_EXECUTOR"
@@ -203,6 +214,7 @@ class _StopFlag:
 
 def run(factory: Callable[[], OrbitNode], args: list[str] | None = None) -> int:
     """Create the node, spin it until a signal or ``node.done``, shut down; the exit code."""
+    os.environ.setdefault(FASTDDS_PROFILE_ENV, str(FASTDDS_PROFILE))
     rclpy.init(args=sys.argv if args is None else args,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = _StopFlag()

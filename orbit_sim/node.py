@@ -14,8 +14,11 @@ Start-up barrier: with ``wait_for_subscribers`` N > 0 the sim publishes nothing 
 ``/clock``, no step 0) until its image topic has at least N matched subscriptions, polled on
 the mode's timer. The consumers (policy, trainer, recorder) subscribe only once their imports
 and checkpoint are loaded, so a matched subscription means a ready consumer. After
-``wait_timeout`` seconds (0: never) it starts anyway with a warning. Once started it never
-waits again.
+``wait_timeout`` seconds (0: never) it starts anyway with a warning. With
+``wait_for_command`` (which the launcher sets when a launched node flies) the realtime mode
+also waits, as lockstep always does, for a /cmd_vel publisher and then ``lockstep_settle``
+seconds for discovery, so that the answer to step 0 is not lost to a publisher that has not
+matched yet (the drone would hover for a tick). Once started it never waits again.
 
 Modes (parameter ``mode``):
 
@@ -111,12 +114,15 @@ class SimNode(OrbitNode):
         self.summary_path = self.param("summary_path", "", "write the run's metrics here on exit")
         self.record_timing = self.param("record_timing", False, "per-step timing in the summary")
         self.settle_s = self.param("lockstep_settle", 0.5,
-                                   "wait after /cmd_vel is published and the barrier passed (s)")
+                                   "wait after /cmd_vel is published and the barrier passed (s;"
+                                   " lockstep, and realtime with wait_for_command)")
         self.resend_s = self.param("lockstep_resend", 2.0, "re-publish a step unanswered this long")
         self.wait_subs = self.param("wait_for_subscribers", 0,
                                     "image subscriptions to wait for before step 0 (0: none)")
         self.wait_timeout_s = self.param("wait_timeout", 60.0,
                                          "then start anyway, with a warning (s; 0: never)")
+        self.wait_cmd = self.param("wait_for_command", False,
+                                   "realtime: also wait for a /cmd_vel publisher before step 0")
         if self.mode not in MODES:
             raise NodeStartError(f"parameter mode: {self.mode!r} is not one of {MODES}")
         if self.wait_subs < 0 or self.wait_timeout_s < 0:
@@ -199,7 +205,7 @@ class SimNode(OrbitNode):
     def on_tick(self) -> None:
         """Realtime: step with the held command, or hover when it is stale."""
         if self.last_ns < 0:
-            if self.subscribers_ready(time.perf_counter()):
+            if self.ready_to_start(time.perf_counter()):
                 self.new_episode()
             return
         age = math.inf if self.cmd_t is None else time.perf_counter() - self.cmd_t
@@ -217,16 +223,7 @@ class SimNode(OrbitNode):
         re-publish an unanswered step."""
         now = time.perf_counter()
         if self.last_ns < 0:
-            subscribed = self.subscribers_ready(now)
-            if self.cmd_sub.get_publisher_count() == 0:
-                self.ready_since = None
-                self.get_logger().info("waiting for a /cmd_vel publisher",
-                                       throttle_duration_sec=5.0)
-            elif not subscribed:
-                self.ready_since = None
-            elif self.ready_since is None:
-                self.ready_since = now
-            elif now - self.ready_since >= self.settle_s:
+            if self.ready_to_start(now):
                 self.new_episode()
                 self.waiting = True
             return
@@ -234,6 +231,24 @@ class SimNode(OrbitNode):
             self.get_logger().warn(f"no /cmd_vel for step {self.env.steps} in {self.resend_s} s:"
                                    " publishing it again")
             self.publish(self.last_step)
+
+    def ready_to_start(self, now: float) -> bool:
+        """Whether step 0 may go out: the start-up barrier is passed and, in lockstep or with
+        ``wait_for_command``, /cmd_vel has had a publisher (and the barrier held) for
+        ``lockstep_settle`` seconds."""
+        subscribed = self.subscribers_ready(now)
+        if self.mode == "realtime" and not self.wait_cmd:
+            return subscribed
+        if self.cmd_sub.get_publisher_count() == 0:
+            self.ready_since = None
+            self.get_logger().info("waiting for a /cmd_vel publisher", throttle_duration_sec=5.0)
+            return False
+        if not subscribed:
+            self.ready_since = None
+            return False
+        if self.ready_since is None:
+            self.ready_since = now
+        return now - self.ready_since >= self.settle_s
 
     def subscribers_ready(self, now: float) -> bool:
         """The start-up barrier: whether the image has ``wait_for_subscribers`` matched

@@ -289,8 +289,9 @@ def test_realtime_fly_with_record_starts_when_policy_and_recorder_are_ready(
     code, out = procs.wait(proc, RUN_TIMEOUT + START_TIMEOUT)
     assert code == 0, out
     assert "2 image subscriber(s) after" in out and "starting anyway" not in out, out
+    assert "not every reliable subscriber acknowledged" not in out, out  # 100 ms heartbeats
     run = json.loads(summary.read_text())
-    assert run["steps"] == 10 and run["stale_steps"] <= 1, run  # no hover while loading torch
+    assert run["steps"] == 10 and run["stale_steps"] == 0, run  # no hover: step 0 answered
     with BagReader(bag) as reader:
         infos = [codecs.decode_step_info(m.message) for m in
                  reader.messages(topics=["/orbit/step_info"])]

@@ -57,6 +57,40 @@ def test_launcher_counts_the_profiles_image_subscribers(profile: str, record: bo
     assert spec.node("sim").params["wait_for_subscribers"] == expected
 
 
+@pytest.mark.parametrize(("profile", "sets", "expected"), [
+    ("teacher", [], True),
+    ("teacher", ["teacher.fly=false"], False),
+    ("fly", [], True),
+    ("fly-compare", [], True),
+    ("train", [], True),
+    ("fly", ["sim.wait_for_command=false"], False),
+])
+def test_launcher_makes_the_sim_wait_for_the_node_that_flies(profile: str, sets: list[str],
+                                                             expected: bool) -> None:
+    spec = load_profile(profile)
+    apply_overrides(spec, sets)
+    set_start_barrier(spec)
+    assert spec.node("sim").params["wait_for_command"] is expected
+
+
+def test_realtime_sim_with_wait_for_command_starts_after_a_cmd_vel_publisher(procs, ros) -> None:
+    infos = received(ros, DiagnosticArray, "step_info")
+    sim = procs.node("orbit_sim.node", "-p", "mode:=realtime", "-p", "wait_for_command:=true")
+    wait_for_output(procs, sim, ros, "waiting for a /cmd_vel publisher", START_TIMEOUT)
+    assert ros.spin_until(lambda: ros.node.count_publishers(TOPICS["step_info"].name) > 0, 10.0)
+    ros.spin_for(2.0)  # five ticks of the realtime timer
+    assert not infos, procs.output(sim)
+
+    spec = TOPICS["cmd_vel"]
+    ros.node.create_publisher(spec.msg_type, spec.name, spec.qos)
+    published = time.monotonic()
+    assert ros.spin_until(lambda: bool(infos), 15.0), procs.output(sim)
+    assert infos[0][0] - published >= 0.4  # lockstep_settle (0.5 s) after the match
+    assert codecs.decode_step_info(infos[0][1])["step"] == 0
+    code, out = procs.stop(sim, signal.SIGINT, ros, 15.0)
+    assert code == 0, out
+
+
 def test_realtime_sim_waits_for_an_image_subscriber(procs, ros) -> None:
     clock = received(ros, Clock, "clock")
     infos = received(ros, DiagnosticArray, "step_info")
