@@ -242,11 +242,12 @@ class ExperimentConfig:
     pays: in the seed-0 trials (results/trials) λ 5 scored 1.28 / 1.21 at episode 100 against
     λ 1's 1.17 / 1.08 (λ 10: 1.29 / 1.22); over five seeds of 150 episodes 1.24 ± 0.01
     against 1.07 ± 0.19 at episode 100."""
-    lag_updates_per_step: int = 2
+    lag_updates_per_step: int = 4
     """Minibatch updates per environment step of the shot-lag runs. With λ 5, five seeds of
-    100 episodes (results/trials): 1 update per step reaches the MPC from both starts at no
-    evaluation up to episode 100, 2 updates per step on three seeds (at a little under twice
-    the wall time)."""
+    100 episodes each (results/trials), the seeds at or above the MPC from both starts at an
+    evaluation by episode 100: none with 1 update per step, four with 2 (one of them then
+    collides), all five with 4, whose final policies average 1.289 / 1.249 against the MPC's
+    1.250 / 1.245 (15-19 min per run, two at a time, against 8-12 min with 2)."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"

@@ -32,7 +32,7 @@ def test_every_run_gets_the_shared_options_and_the_longest_starts_first():
     distilled = [s for s in ExperimentConfig(seeds=(0,)).specs() if s.name == "distilled"]
     args = list(distilled[0].args)  # the distilled settings with the shot-lag runs' λ
     args[args.index("--distill-lambda") + 1] = "5"
-    assert lag[0].args == (*args, "--shot-lag", "--updates-per-step", "2")
+    assert lag[0].args == (*args, "--shot-lag", "--updates-per-step", "4")
 
 
 def test_a_tiny_experiment_writes_its_report_and_resumes_as_a_no_op(short_scene, tmp_path,
