@@ -83,6 +83,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                            smooth_episodes=args.smooth_episodes, lag_episodes=args.lag_episodes,
                            lag_distill_lambda=args.lag_distill_lambda,
                            lag_updates_per_step=args.lag_updates_per_step,
+                           lag_ou_sigma=args.lag_ou_sigma,
                            runs=args.runs, out=args.out,
                            jobs=args.jobs, distill_lambda=args.distill_lambda,
                            learning_starts=args.learning_starts,
@@ -295,6 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--lag-updates-per-step", type=int,
                    default=ExperimentConfig.lag_updates_per_step,
                    help="minibatch updates per step of the shot-lag runs")
+    x.add_argument("--lag-ou-sigma", type=float, default=ExperimentConfig.lag_ou_sigma,
+                   help="exploration noise of the shot-lag runs")
     x.add_argument("--runs", default=ExperimentConfig.runs)
     x.add_argument("--out", default=ExperimentConfig.out)
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)

@@ -246,8 +246,13 @@ class ExperimentConfig:
     """Minibatch updates per environment step of the shot-lag runs. With λ 5, five seeds of
     100 episodes each (results/trials), the seeds at or above the MPC from both starts at an
     evaluation by episode 100: none with 1 update per step, four with 2 (one of them then
-    collides), all five with 4, whose final policies average 1.289 / 1.249 against the MPC's
-    1.250 / 1.245 (15-19 min per run, two at a time, against 8-12 min with 2)."""
+    collides), all five with 4 (14-25 min per run, two at a time, against 8-12 min with 2)."""
+    lag_ou_sigma: float = 0.05
+    """Ornstein-Uhlenbeck noise scale of the shot-lag runs. With the lag the learner can
+    follow the teacher closely, and less noise keeps it nearer the teacher's paths: with 4
+    updates per step, five seeds of 100 episodes (results/trials), σ 0.05 leaves every final
+    policy at or above the MPC from both starts, σ 0.1 three of five (the other two 0.001
+    and 0.002 short from [0, 20])."""
     runs: str = "runs/paper"
     """Where the run directories go."""
     out: str = "results/paper"
@@ -285,10 +290,11 @@ class ExperimentConfig:
         still has complete sets."""
         common = ("--eval-every", str(self.eval_every),
                   "--learning-starts", str(self.learning_starts))
-        distilled = ("--ou-sigma", f"{self.ou_sigma:g}",
-                     *(("--normalise-q",) if self.normalise_q else ()))
-        lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}", *distilled)
-        lag = (*common, "--distill-lambda", f"{self.lag_distill_lambda:g}", *distilled,
+        normalise = ("--normalise-q",) if self.normalise_q else ()
+        lam = (*common, "--distill-lambda", f"{self.distill_lambda:g}",
+               "--ou-sigma", f"{self.ou_sigma:g}", *normalise)
+        lag = (*common, "--distill-lambda", f"{self.lag_distill_lambda:g}",
+               "--ou-sigma", f"{self.lag_ou_sigma:g}", *normalise,
                "--shot-lag", "--updates-per-step", str(self.lag_updates_per_step))
         smooth = (*lam, "--recurrent", "gru", "--sigma-smooth", "0.2",
                   "--batch-size", str(self.smooth_batch_size),

@@ -23,15 +23,17 @@ def test_every_run_gets_the_shared_options_and_the_longest_starts_first():
         assert ("--normalise-q" in s.args) == (s.name != "baseline")
         assert ("--recurrent" in s.args) == (s.name == "smooth")
         sigma = s.args[s.args.index("--ou-sigma") + 1] if "--ou-sigma" in s.args else None
-        assert sigma == (None if s.name == "baseline" else "0.1")  # the baseline keeps 0.2
+        expected = {"baseline": None, "lag": "0.05"}.get(s.name, "0.1")  # baseline keeps 0.2
+        assert sigma == expected
     assert "--normalise-q" not in " ".join(
         a for s in ExperimentConfig(normalise_q=False).specs() for a in s.args)
     assert [s.name for s in ExperimentConfig(smooth_episodes=0, lag_episodes=0,
                                              seeds=(0,)).specs()] == ["distilled", "baseline"]
     lag = [s for s in ExperimentConfig(seeds=(0,)).specs() if s.name == "lag"]
     distilled = [s for s in ExperimentConfig(seeds=(0,)).specs() if s.name == "distilled"]
-    args = list(distilled[0].args)  # the distilled settings with the shot-lag runs' λ
+    args = list(distilled[0].args)  # the distilled settings with the shot-lag runs' λ, σ
     args[args.index("--distill-lambda") + 1] = "5"
+    args[args.index("--ou-sigma") + 1] = "0.05"
     assert lag[0].args == (*args, "--shot-lag", "--updates-per-step", "4")
 
 

@@ -7,7 +7,7 @@ updates from step 250, Q normalisation) with the ``orbit train`` defaults on the
 Q-normalisation trial (``norm``, seed 0). The second compares the exploration noise, memory
 and phase-lag trials over 150 episodes; the third gives each of those runs per start. The
 fourth and fifth do the same for the shot-lag input (``--shot-lag``) with a heavier
-distillation weight, more updates per step and the Q-filter.
+distillation weight, more updates per step, the Q-filter and less exploration noise.
 """
 
 from __future__ import annotations
@@ -52,7 +52,9 @@ SHOT_LAG_INPUT = {
                                 for s in ALL_SEEDS],
     "λ 5, 2 updates per step, Q-filter": [HERE / f"lag_qfilter_seed{s}" / "eval.csv"
                                           for s in ALL_SEEDS],
-    "λ 5, 4 updates per step (the experiment, results/paper_lag)": [
+    "λ 5, 4 updates per step": [HERE / "lag_lambda5_utd4" / f"seed{s}" / "eval.csv"
+                                for s in ALL_SEEDS],
+    "λ 5, 4 updates per step, σ 0.05 (the experiment, results/paper_lag)": [
         LAG_LOGS / f"seed{s}" / "eval.csv" for s in ALL_SEEDS],
 }
 PAPER_RESULTS = HERE.parent / "paper" / "results.json"
