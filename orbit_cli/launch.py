@@ -68,6 +68,8 @@ SIM_MODULE = "orbit_sim.node"
 RECORDER_MODULE = "orbit_msgs_py.recorder"
 IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node")
 """Modules whose node always subscribes to the camera image (the recorder: see its topics)."""
+COMMAND_PUBLISHERS = ("orbit_policy.node", "orbit_trainer.node")
+"""Modules whose node always publishes /cmd_vel."""
 TEACHER_MODULE = "orbit_mpc.node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
 
@@ -182,7 +184,7 @@ def publishes_command(spec: NodeSpec) -> bool:
     """Whether the node flies the UAV: publishes /cmd_vel (the teacher only with ``fly``)."""
     if spec.module == TEACHER_MODULE:
         return spec.params.get("fly") is True
-    return spec.module in IMAGE_SUBSCRIBERS
+    return spec.module in COMMAND_PUBLISHERS
 
 
 def set_start_barrier(profile: Profile) -> None:
