@@ -422,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--scene")
     t.add_argument("--scenes", choices=["fixed", "random"],
                    help="random: a generated scene per episode (evaluation stays on --scene)")
+    t.add_argument("--random-appearance", action="store_true", default=None,
+                   help="with --scenes random: a random look per scene too (docs/visual.md)")
     add_shot_arguments(t)
     t.add_argument("--episodes", type=int)
     t.add_argument("--seed", type=int)

@@ -78,8 +78,9 @@ class GeneratorConfig:
     """Placement attempts per box before it is dropped, and per start."""
     appearance: bool = False
     """Draw an appearance per scene (:func:`orbit_sim.appearance.random_appearance`, from its
-    own stream of the seed, so the geometry of every draw is the same either way); False:
-    today's look."""
+    own stream of the seed, so the geometry of every draw is the same either way), and fly the
+    camera yaw with the operator-initialised appearance tracker (the colour tracker knows only
+    the paper's orange); False: today's look and tracker."""
 
     def __post_init__(self) -> None:
         for name in ("box_half_xy", "box_half_z", "radius", "speed", "start_distance", "starts",
@@ -238,7 +239,9 @@ def generate_scene(seed: int, cfg: GeneratorConfig | None = None) -> SceneConfig
     scene = dataclasses.replace(scene, boxes=tuple(boxes))
     if cfg.appearance:
         look = random_appearance(np.random.default_rng([seed, APPEARANCE_STREAM]))
-        scene = dataclasses.replace(scene, appearance=look)
+        scene = dataclasses.replace(
+            scene, appearance=look,
+            camera=dataclasses.replace(scene.camera, tracker="appearance"))
         if scene.calibration_key() != base.calibration_key():  # another subject body
             scene = calibrated(dataclasses.replace(scene, calibration=None))
     validate(scene)

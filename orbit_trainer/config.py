@@ -208,6 +208,10 @@ class TrainConfig:
     """``fixed``: every episode in ``scene``; ``random``: a new scene per episode from
     :func:`orbit_sim.generator.generate_scene` (its own shot and jitter, the paper's reward:
     ``sigma_smooth`` and ``jitter`` apply to ``scene`` only, where the evaluation stays)."""
+    random_appearance: bool = False
+    """With ``scenes='random'``: draw each generated scene's appearance too (subject body and
+    colours, boxes, ground, light, camera effects: :func:`orbit_sim.appearance.random_appearance`),
+    with the operator-initialised appearance tracker for the camera yaw."""
     radius: float | None = None
     """Override of the scene's signed orbit radius (m, PX4: > 0 clockwise)."""
     altitude: float | None = None
@@ -224,6 +228,9 @@ class TrainConfig:
         if self.scenes == "random" and any(v is not None for v in shot):
             raise ValueError("scenes='random' draws each episode's shot: drop the shot "
                              "overrides (radius, altitude, speed, direction)")
+        if self.random_appearance and self.scenes != "random":
+            raise ValueError("random_appearance draws generated scenes' looks: it needs "
+                             "scenes='random'")
         integer("episodes", self.episodes, 0)  # 0: only what --from-bag pre-fills
         for name in ("eval_every", "checkpoint_every", "torch_threads"):
             integer(name, getattr(self, name), 1)

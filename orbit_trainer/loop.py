@@ -292,7 +292,7 @@ class Trainer:
         self.out = Path(cfg.out)
         self.scene = run_scene(cfg)
         if cfg.scenes == "random":
-            gen = GeneratorConfig()
+            gen = GeneratorConfig(appearance=cfg.random_appearance)
             self.env = OrbitEnv(self.scene, scene_sampler=SceneSampler(gen))
             self.teacher = MPCTeacher.for_scene(self.scene, n_spheres=gen.max_boxes + 1)
         else:

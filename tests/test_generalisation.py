@@ -84,6 +84,10 @@ def test_shot_arguments_of_eval_and_train():
         TrainConfig(scenes="everywhere")
     with pytest.raises(ValueError, match="draws each episode's shot"):
         TrainConfig(scenes="random", radius=5.0)
+    with pytest.raises(ValueError, match="needs scenes='random'"):
+        TrainConfig(random_appearance=True)
+    args = build_parser().parse_args(["train", "--scenes", "random", "--random-appearance"])
+    assert args.random_appearance is True
 
 
 def test_an_impossible_shot_on_the_command_line_is_a_clear_error(capsys):
@@ -202,6 +206,22 @@ def test_env_draws_a_new_scene_per_reset():
         assert seen[0] != seen[1]
         env.reset(seed=0)
         assert env.scene == seen[0]  # seeded by the env
+    finally:
+        env.close()
+
+
+def test_random_appearance_flies_each_look_with_the_appearance_tracker():
+    from orbit_sim.appearance_tracker import AppearanceTracker
+
+    sampler = SceneSampler(GeneratorConfig(appearance=True))
+    env = OrbitEnv(load_scene("paper"), scene_sampler=sampler)
+    try:
+        looks = set()
+        for seed in (0, 1):
+            env.reset(seed=seed)
+            assert isinstance(env.tracker, AppearanceTracker)
+            looks.add(env.scene.appearance)
+        assert len(looks) == 2 and None not in looks
     finally:
         env.close()
 

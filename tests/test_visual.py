@@ -162,8 +162,9 @@ def test_distractors_are_seen_but_not_hit(paper):
 def test_generator_draws_appearance_only_when_asked():
     plain, looks = generate_scene(5), generate_scene(5, GeneratorConfig(appearance=True))
     assert plain.appearance is None and looks.appearance is not None
-    assert dataclasses.replace(looks, appearance=None, calibration=None) == dataclasses.replace(
-        plain, calibration=None)
+    assert (plain.camera.tracker, looks.camera.tracker) == ("color", "appearance")
+    assert dataclasses.replace(looks, appearance=None, calibration=None,
+                               camera=plain.camera) == dataclasses.replace(plain, calibration=None)
     assert looks == generate_scene(5, GeneratorConfig(appearance=True))
     assert looks.calibration is not None
 
