@@ -1,5 +1,9 @@
 """The sim node: OrbitEnv on the topic contract of orbit_msgs_py.
 
+The episodes, stamps and lockstep waits are decided by the ROS-free
+:class:`~orbit_sim.episode_runner.EpisodeRunner`; this node declares the parameters, creates
+the entities, turns the runner's steps into messages and publishes them.
+
 Step k of an episode is published as ``/clock``, ground truth (target; obstacles at step 0,
 latched), ``orbit/reference`` and its horizon, ``odom``, ``/tf`` (odom -> base_link),
 ``scan``, ``orbit/reward`` (transitions only, so from step 1 on), ``orbit/step_info``,
@@ -72,7 +76,7 @@ from std_srvs.srv import Trigger
 
 from orbit_mpc.frames import world_to_base
 from orbit_msgs_py import codecs
-from orbit_msgs_py.contract import STEP_INFO_ACTION, STEP_INFO_SHOT, TOPICS
+from orbit_msgs_py.contract import TOPICS
 from orbit_msgs_py.frames import PinholeCamera, odom_transform, static_transforms
 from orbit_msgs_py.runtime import (
     ACK_TIMEOUT_S,
@@ -87,7 +91,7 @@ from orbit_msgs_py.validate import MessageError
 from orbit_policy.bridge import MAVROS_FRAME, OUTPUT_TOPICS
 from orbit_policy.shot import ShotCommand
 from orbit_sim.env import OrbitEnv
-from orbit_sim.metrics import EpisodeMetrics
+from orbit_sim.episode_runner import Advance, EpisodeConfig, EpisodeRunner, SimStep, episode_line
 from orbit_sim.scene import SceneError, load_scene
 
 MODES = ("realtime", "lockstep")
@@ -98,8 +102,8 @@ WATCH_PERIOD_S = 0.02
 WARN_THROTTLE_S = 2.0
 TIMING_WINDOW = 100_000
 
-Step = tuple[int, list[tuple[str, Callable[[], Any]]]]
-"""The stamp of a step and its messages as (contract role, encoder), in publish order."""
+Encoders = list[tuple[str, Callable[[], Any]]]
+"""The messages of a step as (contract role, encoder), in publish order."""
 
 
 def parse_start(text: str) -> tuple[float, float] | None:
@@ -141,12 +145,15 @@ class SimNode(OrbitNode):
         super().__init__("orbit_sim")
         scene = self.param("scene", "paper", "scene name or TOML path")
         self.mode = self.param("mode", "realtime", "realtime | lockstep")
-        self.seed = self.param("seed", 0, "seed of the first reset")
-        self.start = parse_start(self.param("start", "", "'' (random on the start circle) or x,y"))
-        self.shot = parse_shot(self.param("shot", "", "initial shot 'radius,altitude,speed' "
-                                          "('' = the scene's)"))
-        self.max_episodes = self.param("episodes", 0, "exit after this many episodes (0: never)")
-        self.max_steps = self.param("max_steps", 0, "exit after this many env steps (0: never)")
+        defaults = EpisodeConfig()
+        self.seed = self.param("seed", defaults.seed, "seed of the first reset")
+        start = parse_start(self.param("start", "", "'' (random on the start circle) or x,y"))
+        shot = parse_shot(self.param("shot", "", "initial shot 'radius,altitude,speed' "
+                                     "('' = the scene's)"))
+        max_episodes = self.param("episodes", defaults.episodes,
+                                  "exit after this many episodes (0: never)")
+        max_steps = self.param("max_steps", defaults.max_steps,
+                               "exit after this many env steps (0: never)")
         self.summary_path = self.param("summary_path", "", "write the run's metrics here on exit")
         self.record_timing = self.param("record_timing", False, "per-step timing in the summary")
         self.settle_s = self.param("lockstep_settle", 0.5,
@@ -166,17 +173,16 @@ class SimNode(OrbitNode):
             raise NodeStartError(f"parameter mode: {self.mode!r} is not one of {MODES}")
         if self.wait_subs < 0 or self.wait_timeout_s < 0:
             raise NodeStartError("parameters wait_for_subscribers and wait_timeout must be >= 0")
+        config = EpisodeConfig(seed=self.seed, start=start, shot=shot, max_steps=max_steps,
+                               episodes=max_episodes, lockstep=self.mode == "lockstep")
         try:
             self.env = OrbitEnv(load_scene(scene))
-            if self.shot is not None:
-                self.env.base_scene.with_shot(self.shot.radius, self.shot.altitude,
-                                              self.shot.speed)
+            self.runner = EpisodeRunner(self.env, config, codecs.sec_to_ns(self.env.scene.dt))
         except (SceneError, FileNotFoundError) as exc:
             raise NodeStartError(f"scene {scene!r}: {exc}") from None
         dt = self.env.scene.dt
         self.stale_s = self.param("stale_timeout", 3 * dt, "hover when the command is older (s;"
                                   " settable at run time)", dynamic=Settable("stale_s", low=0.0))
-        self.step_ns = codecs.sec_to_ns(dt)
 
         self.pubs = {role: self.contract_publisher(role)
                      for role in ("clock", "image", "camera_info", "scan", "odom", "tf",
@@ -196,19 +202,8 @@ class SimNode(OrbitNode):
             self.steady_timer(WATCH_PERIOD_S, self.on_watch)
         self.steady_timer(STATS_PERIOD_S, self.on_stats)
 
-        self.episode = -1
-        self.offset_ns = 0
-        self.last_ns = -1
-        self.episode_over = False
-        self.reset_requested = False
-        self.metrics: EpisodeMetrics | None = None
-        self.episode_start: list[float] = []
-        self.episodes: list[dict[str, Any]] = []
-        self.total_steps = 0
-        self.last_step: Step = (-1, [])
         self.cmd = np.zeros(3)
         self.cmd_t: float | None = None
-        self.waiting = False
         self.ready_since: float | None = None
         self.barrier_passed = self.wait_subs == 0
         self.created_t = time.perf_counter()
@@ -224,7 +219,7 @@ class SimNode(OrbitNode):
         self.window_steps: list[tuple[float, float]] = []  # (env step, loop) ms
         self.window_waits: list[float] = []
         self.get_logger().info(f"scene {self.env.scene.name!r}, mode {self.mode}, seed {self.seed}"
-                               f", start {self.start or 'random'}")
+                               f", start {start or 'random'}")
 
     def command_subscription(self) -> Subscription:
         """The command input: /cmd_vel (Twist, base_link), or for ``cmd_input`` mavros the
@@ -266,19 +261,14 @@ class SimNode(OrbitNode):
             self.rejected_shots += 1
             self.reject("shot_command", exc)
             return
-        if cmd == (self.shot or self.env.shot):
-            return
         try:
-            if self.env.reference is not None and not self.episode_over:
-                self.env.set_shot(cmd)
-            else:
-                self.env.base_scene.with_shot(cmd.radius, cmd.altitude, cmd.speed)
+            if not self.runner.set_shot(cmd):
+                return
         except SceneError as exc:
             self.rejected_shots += 1
             self.get_logger().warn(f"shot command dropped ({self.rejected_shots} so far): {exc}",
                                    throttle_duration_sec=WARN_THROTTLE_S)
             return
-        self.shot = cmd
         self.get_logger().info(f"new shot at step {self.env.steps}: radius {cmd.radius:g} m, "
                                f"altitude {cmd.altitude:g} m, speed {cmd.speed:g} m/s")
 
@@ -295,22 +285,22 @@ class SimNode(OrbitNode):
         if self.mode == "realtime":
             self.cmd, self.cmd_t = action, t
             return
-        if not self.waiting:
+        awaited_ns, t0 = self.runner.last_ns, time.perf_counter()
+        advance = self.runner.command(action)
+        if advance is None:
             self.get_logger().warn("a /cmd_vel arrived while no step awaits one: dropped",
                                    throttle_duration_sec=WARN_THROTTLE_S)
             return
-        self.waiting = False
         wait_ms = 1e3 * (t - self.pub_t)
-        self.timing.append((self.last_ns, wait_ms))
+        self.timing.append((awaited_ns, wait_ms))
         self.window_waits.append(wait_ms)
-        self.advance(action)
-        self.waiting = not self.done
+        self.take(advance, t0)
 
     def on_tick(self) -> None:
         """Realtime: step with the held command, or hover when it is stale."""
-        if self.last_ns < 0:
+        if not self.runner.started:
             if self.ready_to_start(time.perf_counter()):
-                self.new_episode()
+                self.take(self.runner.start())
             return
         age = math.inf if self.cmd_t is None else time.perf_counter() - self.cmd_t
         action = self.cmd
@@ -320,21 +310,22 @@ class SimNode(OrbitNode):
             since = "yet" if self.cmd_t is None else f"for {age:.1f} s"
             self.get_logger().warn(f"no fresh /cmd_vel {since}: hovering",
                                    throttle_duration_sec=WARN_THROTTLE_S)
-        self.advance(action)
+        t0 = time.perf_counter()
+        self.take(self.runner.advance(action), t0)
 
     def on_watch(self) -> None:
         """Lockstep: start once a command publisher exists and the start-up barrier is passed;
         re-publish an unanswered step."""
         now = time.perf_counter()
-        if self.last_ns < 0:
+        if not self.runner.started:
             if self.ready_to_start(now):
-                self.new_episode()
-                self.waiting = True
+                self.take(self.runner.start())
             return
-        if self.waiting and self.resend_s > 0 and now - self.pub_t > self.resend_s:
+        step = self.runner.resend(now - self.pub_t, self.resend_s)
+        if step is not None:
             self.get_logger().warn(f"no /cmd_vel for step {self.env.steps} in {self.resend_s} s:"
                                    " publishing it again")
-            self.publish(self.last_step)
+            self.publish(step)
 
     def ready_to_start(self, now: float) -> bool:
         """Whether step 0 may go out: the start-up barrier is passed and, in lockstep or with
@@ -379,9 +370,9 @@ class SimNode(OrbitNode):
                  ) -> Trigger.Response:
         """Start a new episode at the next step (the pending command is consumed first)."""
         del request
-        self.reset_requested = True
+        self.runner.request_reset()
         response.success = True
-        response.message = f"episode {self.episode + 1} starts at the next step"
+        response.message = f"episode {self.runner.episode + 1} starts at the next step"
         return response
 
     def on_stats(self) -> None:
@@ -390,9 +381,9 @@ class SimNode(OrbitNode):
         waits, self.window_waits = self.window_waits, []
         if not steps:
             return
-        self.stats_pub.publish(stats_message("orbit/sim_stats", self.last_ns, {
-            "steps": self.total_steps,
-            "episode": self.episode,
+        self.stats_pub.publish(stats_message("orbit/sim_stats", self.runner.last_ns, {
+            "steps": self.runner.total_steps,
+            "episode": self.runner.episode,
             "step_ms": float(np.mean([ms for ms, _ in steps])),
             "loop_ms": float(np.mean([ms for _, ms in steps])),
             "cmd_wait_ms": float(np.median(waits)) if waits else 0.0,
@@ -400,110 +391,52 @@ class SimNode(OrbitNode):
             "bad_cmds": self.bad_cmds,
         }))
 
-    # --- episode logic ------------------------------------------------------------------------
+    # --- steps -------------------------------------------------------------------------------
 
-    def advance(self, action: np.ndarray) -> None:
-        """One step of the env, or the next episode after a terminal step or a reset call."""
-        if self.episode_over or self.reset_requested:
-            if not self.episode_over:
-                self.finish_episode(complete=False)
-            self.new_episode()
-            return
-        t0 = time.perf_counter()
-        obs, reward, terminated, truncated, info = self.env.step(action)
+    def take(self, advance: Advance, t0: float | None = None) -> None:
+        """Publish what the runner produced, log an ended episode, and end the node when the
+        runner is done. ``t0``: when the env step began (perf_counter), for the stats; None
+        for step 0."""
         t1 = time.perf_counter()
-        self.window_steps.append((1e3 * (t1 - t0), 1e3 * (t1 - self.prev_step_t)))
-        self.prev_step_t = t1
-        self.metrics.add(info)
-        self.total_steps += 1
-        self.publish(self.encode(obs, info, reward, terminated, truncated, info["action"]))
-        self.step_times.append((1e3 * (t1 - t0), 1e3 * (time.perf_counter() - t1)))
-        if terminated or truncated:
-            self.episode_over = True
-            self.finish_episode(complete=True, terminated=terminated, truncated=truncated)
-        if (self.max_steps and self.total_steps >= self.max_steps) or (
-                self.max_episodes and len(self.episodes) >= self.max_episodes):
-            self.done = True
+        timed = t0 is not None and advance.step.ground_truth.step > 0
+        if timed:
+            self.window_steps.append((1e3 * (t1 - t0), 1e3 * (t1 - self.prev_step_t)))
+            self.prev_step_t = t1
+        self.publish(advance.step)
+        if timed:
+            self.step_times.append((1e3 * (t1 - t0), 1e3 * (time.perf_counter() - t1)))
+        if advance.ended is not None:
+            self.get_logger().info(episode_line(advance.ended))
+        self.done = self.runner.done
 
-    def new_episode(self) -> None:
-        """Reset the env (seeded on the first episode) and publish step 0."""
-        options = {**({"start": self.start} if self.start else {}),
-                   **({"shot": self.shot} if self.shot else {})}
-        obs, info = self.env.reset(seed=self.seed if self.episode < 0 else None, options=options)
-        self.episode += 1
-        self.offset_ns = 0 if self.last_ns < 0 else self.last_ns + self.step_ns
-        self.metrics = EpisodeMetrics(self.env.scene)
-        self.metrics.add(info)
-        self.episode_start = info["ground_truth"].q[:2].tolist()
-        self.episode_over = self.reset_requested = False
-        self.publish(self.encode(obs, info, None, False, False))
-
-    def finish_episode(self, complete: bool, terminated: bool = False, truncated: bool = False,
-                       ) -> None:
-        """Store the summary of the current episode."""
-        summary = self.metrics.summary()
-        self.episodes.append({
-            "episode": self.episode, "start": self.episode_start, "complete": complete,
-            "terminated": terminated, "truncated": truncated, "first_stamp_ns": self.offset_ns,
-            **summary, "positions": np.array(self.metrics.positions).tolist(),
-        })
-        end = "terminated" if terminated else "truncated" if truncated else "was cut short"
-        self.get_logger().info(f"episode {self.episode} {end} after {summary['steps']} steps: "
-                               f"mean reward {summary['mean_reward']:+.3f}, visible "
-                               f"{summary['visible_share']:.2f}, collisions "
-                               f"{summary['collisions']}")
-
-    # --- messages -----------------------------------------------------------------------------
-
-    def encode(self, obs: dict[str, np.ndarray], info: dict[str, Any], reward: float | None,
-               terminated: bool, truncated: bool, action: np.ndarray | None = None) -> Step:
-        """Stamp and messages of one step as (role, encoder), in publish order (image last);
-        ``action`` is the command executed to reach it, as clamped by the env (None at step
-        0)."""
-        gt = info["ground_truth"]
-        ns = self.offset_ns + gt.step * self.step_ns
-        target = gt.target
-        heading = math.atan2(target[1] - gt.q_d[1], target[0] - gt.q_d[0])
-        lo, hi = self.env.obstacles.lo, self.env.obstacles.hi
-        boxes = np.hstack([(lo + hi) / 2, (hi - lo) / 2, np.zeros((len(lo), 1))])
-        terms = {"total": reward, **info["terms"], "total_no_smooth": info["reward_no_smooth"]}
-        step_info = {
-            "step": gt.step, "episode": self.episode, "terminated": terminated,
-            "truncated": truncated, "collision": info["collision"],
-            "out_of_arena": info["out_of_arena"], "visible": info["visible"],
-            "action_clamped": info["action_clamped"], "clearance": info["clearance"],
-            "radial_error": info["radial_error"], "s_measured": info["s_measured"],
-            "s_actual": info["s_actual"], "t": gt.t, "shot_lag": info["shot_lag"],
-            **dict(zip(STEP_INFO_SHOT, self.env.shot.vector(), strict=True)),
-            "shot_count": info["shot_count"]}
-        if action is not None:
-            step_info.update(zip(STEP_INFO_ACTION, map(float, action), strict=True))
+    def encode(self, step: SimStep) -> Encoders:
+        """The messages of one step as (role, encoder), in publish order (image last)."""
+        ns, gt = step.ns, step.ground_truth
         msgs = [
             ("clock", lambda: codecs.encode_clock(ns)),
-            ("obstacles", lambda: codecs.encode_obstacles(boxes, gt.spheres, ns)),
-            ("target", lambda: codecs.encode_pose_stamped(target, 0.0, ns)),
-            ("reference", lambda: codecs.encode_pose_stamped(gt.q_d, heading, ns)),
-            ("reference_path", lambda: codecs.encode_reference_path(gt.q_ref, ns,
-                                                                     step_ns=self.step_ns)),
+            ("obstacles", lambda: codecs.encode_obstacles(*step.obstacles, ns)),
+            ("target", lambda: codecs.encode_pose_stamped(gt.target, 0.0, ns)),
+            ("reference", lambda: codecs.encode_pose_stamped(gt.q_d, step.heading, ns)),
+            ("reference_path", lambda: codecs.encode_reference_path(
+                gt.q_ref, ns, step_ns=self.runner.step_ns)),
             ("odom", lambda: codecs.encode_odom(gt.q, gt.yaw, gt.a_prev, ns)),
             ("tf", lambda: codecs.encode_transforms([odom_transform(gt.q, gt.yaw)], ns)),
-            ("scan", lambda: codecs.encode_scan(info["scan"], ns, self.env.scene.lidar.range_max,
+            ("scan", lambda: codecs.encode_scan(step.scan, ns, self.env.scene.lidar.range_max,
                                                 angle_min=0.0)),
-            ("reward", lambda: codecs.encode_reward(terms, ns)),
-            ("step_info", lambda: codecs.encode_step_info(step_info, ns)),
+            ("reward", lambda: codecs.encode_reward(step.reward_terms, ns)),
+            ("step_info", lambda: codecs.encode_step_info(step.step_info, ns)),
             ("camera_info", lambda: codecs.encode_camera_info(self.camera, ns)),
-            ("image", lambda: codecs.encode_image(obs["image"], ns)),
+            ("image", lambda: codecs.encode_image(step.image, ns)),
         ]
-        skip = {"reward"} if reward is None else set()
-        if gt.step != 0:
+        skip = {"reward"} if step.reward_terms is None else set()
+        if step.obstacles is None:
             skip.add("obstacles")
-        return ns, [(role, make) for role, make in msgs if role not in skip]
+        return [(role, make) for role, make in msgs if role not in skip]
 
-    def publish(self, step: Step) -> None:
+    def publish(self, step: SimStep) -> None:
         """Publish one step; a topic nobody subscribes is not even encoded (lazy publishing),
         except the latched obstacles. The image publish time starts the command wait."""
-        ns, msgs = step
-        for role, make in msgs:
+        for role, make in self.encode(step):
             pub = self.pubs[role]
             if role == "image":
                 self.pub_t = time.perf_counter()
@@ -512,8 +445,6 @@ class SimNode(OrbitNode):
             if role == "obstacles" or pub.get_subscription_count() > 0:
                 pub.publish(make())
         self.last_step_t = time.perf_counter()
-        self.last_ns = ns
-        self.last_step = step
 
     # --- shutdown -----------------------------------------------------------------------------
 
@@ -529,8 +460,9 @@ class SimNode(OrbitNode):
             if not acked:
                 self.get_logger().warning("not every reliable subscriber acknowledged the "
                                           f"last step within {ACK_TIMEOUT_S} s")
-        if self.metrics is not None and not self.episode_over and self.metrics.rewards:
-            self.finish_episode(complete=False)
+        ended = self.runner.cut_short()
+        if ended is not None:
+            self.get_logger().info(episode_line(ended))
         if self.summary_path:
             path = Path(self.summary_path)
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -544,8 +476,8 @@ class SimNode(OrbitNode):
         rt = [r for _, r in self.timing]
         out: dict[str, Any] = {
             "scene": self.env.scene.name, "mode": self.mode, "seed": self.seed,
-            "steps": self.total_steps, "episodes": self.episodes, "wall_s": wall,
-            "steps_per_s": self.total_steps / wall if wall > 0 else 0.0,
+            "steps": self.runner.total_steps, "episodes": self.runner.episodes, "wall_s": wall,
+            "steps_per_s": self.runner.total_steps / wall if wall > 0 else 0.0,
             "bad_cmds": self.bad_cmds, "rejected_shots": self.rejected_shots,
             "stale_steps": self.stale_steps,
             "cmd_wait_ms": percentiles(rt),

@@ -52,8 +52,8 @@ def import_blocked(modules: list[str]) -> dict[str, str]:
 
 def test_ros_free_cores_import_without_rclpy():
     modules = core_modules()
-    assert {"orbit_trainer.assembly", "orbit_sim.env", "orbit_mpc.teacher",
-            "orbit_policy.shot", "orbit_cli.suite"} <= set(modules)
+    assert {"orbit_trainer.assembly", "orbit_sim.env", "orbit_sim.episode_runner",
+            "orbit_mpc.teacher", "orbit_policy.shot", "orbit_cli.suite"} <= set(modules)
     assert not [m for m in modules if m.endswith("node")]
     errors = import_blocked(modules)
     assert set(errors) == set(modules)
