@@ -113,7 +113,6 @@ def cmd_salvage(args: argparse.Namespace) -> int:
 def prefill_trainer(trainer: Any, paths: list[str], require_mpc: bool = True) -> int:
     """``orbit train --from-bag``: pre-fill a fresh run's buffer; 0, or an exit code."""
     from orbit_msgs_py.bag import BagError
-    from orbit_msgs_py.codecs import sec_to_ns
     from orbit_trainer.from_bag import prefill
 
     if (Path(trainer.out) / "buffer.npz").exists():
@@ -121,8 +120,7 @@ def prefill_trainer(trainer: Any, paths: list[str], require_mpc: bool = True) ->
               file=sys.stderr)
         return 2
     try:
-        report = prefill(trainer.buffer, paths, require_mpc, trainer.guard,
-                         step_ns=sec_to_ns(trainer.scene.dt))
+        report = prefill(trainer.buffer, paths, require_mpc, trainer.guard)
     except BagError as exc:
         print(f"orbit train: error: {exc}", file=sys.stderr)
         return 1

@@ -20,17 +20,16 @@ encoding ROS 2 publishes and rosbag2 stores) into plain attribute objects with t
 the rclpy message, which every ``decode_*`` function accepts; it is several times faster than
 ``rclpy.serialization.deserialize_message``. A short or malformed payload raises
 :class:`~orbit_msgs_py.validate.MessageError`. An image's ``data`` is a zero-copy
-``memoryview`` of the payload.
+``memoryview`` of the payload. The readers, the decoders of those types and the stamp keys
+live in the ROS-free :mod:`orbit_msgs_py.cdr` and are re-exported here.
 """
 
 from __future__ import annotations
 
 import array
 import math
-import struct
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -44,13 +43,29 @@ from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
+from orbit_msgs_py.cdr import (  # noqa: F401 - the ROS-free decoders, re-exported
+    CDR_READERS,
+    CdrReader,
+    decode_image,
+    decode_reward,
+    decode_step_info,
+    decode_twist,
+    decode_twist_stamped,
+    decode_yaw_rate,
+    diagnostic_array_from_cdr,
+    image_from_cdr,
+    parse_value,
+    readonly_view,
+    stamp_ns,
+    time_to_ns,
+    twist_from_cdr,
+    twist_stamped_from_cdr,
+)
 from orbit_msgs_py.contract import (
     BASE_FRAME,
     BOXES_NS,
     CAMERA_OPTICAL_FRAME,
     IMAGE_ENCODING,
-    IMAGE_HEIGHT,
-    IMAGE_WIDTH,
     LIDAR_FRAME,
     ODOM_FRAME,
     REWARD_STATUS,
@@ -66,20 +81,16 @@ from orbit_msgs_py.contract import (
 from orbit_msgs_py.frames import DISTORTION_MODEL, PinholeCamera, Transform
 from orbit_msgs_py.validate import (
     INT32_MAX,
-    MAX_VALUE_CHARS,
     MessageError,
     find_status,
     validate_clock,
     validate_diagnostic,
     validate_float_array,
-    validate_image,
     validate_marker_array,
     validate_odom,
     validate_path,
     validate_pose_stamped,
     validate_scan,
-    validate_twist,
-    validate_twist_stamped,
 )
 from orbit_policy.shot import ShotCommand
 
@@ -116,11 +127,6 @@ def time_from_ns(ns: int) -> Time:
     return Time(sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
 
 
-def time_to_ns(stamp: Any) -> int:
-    """Integer nanoseconds of a builtin_interfaces/Time: the exact join key."""
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
-
-
 def time_from_sec(seconds: float) -> Time:
     """builtin_interfaces/Time from float seconds, rounded to the nearest nanosecond."""
     return time_from_ns(sec_to_ns(seconds))
@@ -129,11 +135,6 @@ def time_from_sec(seconds: float) -> Time:
 def time_to_sec(stamp: Any) -> float:
     """Float seconds of a builtin_interfaces/Time."""
     return ns_to_sec(time_to_ns(stamp))
-
-
-def stamp_ns(msg: Any) -> int:
-    """The join key of a stamped message: ``header.stamp`` in integer nanoseconds."""
-    return time_to_ns(msg.header.stamp)
 
 
 def encode_clock(ns: int) -> Clock:
@@ -145,16 +146,6 @@ def decode_clock(msg: Any) -> int:
     """Sim time of a Clock message in integer nanoseconds."""
     validate_clock(msg)
     return time_to_ns(msg.clock)
-
-
-def _view(buf: Any, dtype: type) -> np.ndarray:
-    """A read-only numpy view of a buffer, or an array copy of a plain sequence."""
-    try:
-        arr = np.frombuffer(buf, dtype=dtype)
-    except TypeError:
-        arr = np.asarray(buf, dtype=dtype)
-    arr.flags.writeable = False
-    return arr
 
 
 def _header(msg: Any, ns: int, frame_id: str) -> None:
@@ -220,17 +211,6 @@ def encode_image(rgb: np.ndarray, ns: int, frame_id: str = CAMERA_OPTICAL_FRAME)
     return msg
 
 
-def decode_image(
-    msg: Any,
-    height: int | None = IMAGE_HEIGHT,
-    width: int | None = IMAGE_WIDTH,
-    frame_id: str | None = CAMERA_OPTICAL_FRAME,
-) -> np.ndarray:
-    """A read-only ``(H, W, 3)`` uint8 view of ``msg.data`` (zero copy; see module doc)."""
-    validate_image(msg, height, width, frame_id)
-    return _view(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
-
-
 # --- laser scan -------------------------------------------------------------------------------
 
 
@@ -282,7 +262,7 @@ def decode_scan(
     """Validate and wrap a LaserScan (ranges zero copy)."""
     validate_scan(msg, beams, frame_id)
     return ScanData(
-        ranges=_view(msg.ranges, np.float32),
+        ranges=readonly_view(msg.ranges, np.float32),
         angle_min=msg.angle_min,
         angle_max=msg.angle_max,
         angle_increment=msg.angle_increment,
@@ -411,19 +391,6 @@ def encode_twist(velocity: np.ndarray, yaw_rate: float = 0.0) -> Twist:
     return msg
 
 
-def decode_twist(msg: Any) -> np.ndarray:
-    """The linear velocity ``(3,)`` of a Twist (see :func:`decode_yaw_rate` for angular.z)."""
-    validate_twist(msg)
-    return np.array([msg.linear.x, msg.linear.y, msg.linear.z], dtype=np.float64)
-
-
-def decode_yaw_rate(msg: Any) -> float:
-    """``angular.z`` of a Twist or TwistStamped."""
-    twist = getattr(msg, "twist", msg)
-    validate_twist(twist)
-    return float(twist.angular.z)
-
-
 def encode_twist_stamped(
     velocity: np.ndarray, ns: int, yaw_rate: float = 0.0, frame_id: str = BASE_FRAME
 ) -> TwistStamped:
@@ -432,12 +399,6 @@ def encode_twist_stamped(
     _header(msg, ns, frame_id)
     msg.twist = encode_twist(velocity, yaw_rate)
     return msg
-
-
-def decode_twist_stamped(msg: Any, frame_id: str | None = BASE_FRAME) -> np.ndarray:
-    """The linear velocity ``(3,)`` of a TwistStamped in ``frame_id``."""
-    validate_twist_stamped(msg, frame_id)
-    return decode_twist(msg.twist)
 
 
 # --- obstacles --------------------------------------------------------------------------------
@@ -575,19 +536,6 @@ def _format_value(value: Any) -> str:
     raise TypeError(f"unsupported info value {value!r} of type {type(value).__name__}")
 
 
-def _parse_value(text: str) -> bool | int | float | str:
-    if len(text) > MAX_VALUE_CHARS:  # no number or flag is this long: keep the text
-        return text
-    if text in ("true", "false"):
-        return text == "true"
-    if (text[1:] if text[:1] in ("+", "-") else text).isdecimal():  # [+-]?\d+ in full
-        return int(text)
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
 def _diagnostic(
     ns: int, name: str, items: list[tuple[str, str]], level: bytes, message: str
 ) -> DiagnosticArray:
@@ -617,12 +565,6 @@ def encode_reward(terms: Mapping[str, float], ns: int) -> DiagnosticArray:
     return _diagnostic(ns, REWARD_STATUS, items, DiagnosticStatus.OK, "")
 
 
-def decode_reward(msg: Any) -> dict[str, float]:
-    """The reward terms of an "orbit/reward" DiagnosticArray, in message order."""
-    validate_diagnostic(msg, REWARD_STATUS, REWARD_TERMS, numeric=True)
-    return {kv.key: float(kv.value) for kv in find_status(msg, REWARD_STATUS).values}
-
-
 def encode_step_info(info: Mapping[str, Any], ns: int) -> DiagnosticArray:
     """DiagnosticArray stamped ``ns`` with status "orbit/step_info" of the step's info dict.
 
@@ -640,19 +582,6 @@ def encode_step_info(info: Mapping[str, Any], ns: int) -> DiagnosticArray:
     return _diagnostic(ns, STEP_INFO_STATUS, items, level, "collision" if collision else "")
 
 
-def decode_step_info(msg: Any) -> dict[str, bool | int | float | str]:
-    """The info dict of an "orbit/step_info" DiagnosticArray; "step" and "episode" must be
-    integers in ``0..2**31 - 1``."""
-    validate_diagnostic(msg, STEP_INFO_STATUS, STEP_INFO_REQUIRED)
-    out = {kv.key: _parse_value(kv.value) for kv in find_status(msg, STEP_INFO_STATUS).values}
-    for key in STEP_INFO_REQUIRED:
-        if not isinstance(out[key], int) or isinstance(out[key], bool):
-            raise MessageError(f"step info {key} = {out[key]!r} is not an integer")
-        if not 0 <= out[key] <= INT32_MAX:
-            raise MessageError(f"step info {key} = {out[key]} is out of range 0..{INT32_MAX}")
-    return out
-
-
 def encode_shot_command(cmd: ShotCommand, ns: int = 0) -> DiagnosticArray:
     """DiagnosticArray with status "orbit/shot": the operator's shot command (``shot`` type,
     signed ``radius``, ``altitude``, ``speed``); stamped ``ns``, the time it was given."""
@@ -665,7 +594,7 @@ def decode_shot_command(msg: Any) -> ShotCommand:
     missing key, a non-number or a command the type refuses is a :class:`MessageError`."""
     validate_diagnostic(msg, SHOT_STATUS, SHOT_KEYS)
     values = {kv.key: kv.value for kv in find_status(msg, SHOT_STATUS).values}
-    numbers = {k: _parse_value(values[k]) for k in SHOT_KEYS if k != "shot"}
+    numbers = {k: parse_value(values[k]) for k in SHOT_KEYS if k != "shot"}
     try:
         return ShotCommand(shot=values["shot"], **numbers)
     except ValueError as exc:
@@ -689,155 +618,4 @@ def encode_float_array(values: np.ndarray, label: str = "") -> Float32MultiArray
 def decode_float_array(msg: Any) -> np.ndarray:
     """A read-only float32 view of ``msg.data`` (zero copy) after validation."""
     validate_float_array(msg)
-    return _view(msg.data, np.float32)
-
-
-# --- CDR (serialized messages) ----------------------------------------------------------------
-
-_CDR_ENCAPSULATION_SIZE = 4
-_CDR_STRUCTS = {
-    encapsulation: (struct.Struct(order + "I"), struct.Struct(order + "iI"),
-                    struct.Struct(order + "3d"))
-    for encapsulation, order in ((b"\x00\x01", "<"), (b"\x00\x00", ">"))
-}
-"""uint32, Time and Vector3 layouts by XCDR1 encapsulation identifier (CDR_LE, CDR_BE)."""
-
-
-class CdrReader:
-    """Reads the fields of a serialized message in order, each aligned to its size (XCDR1).
-
-    Every read is bounds-checked; a payload that ends early or holds an impossible value
-    raises :class:`MessageError` naming the field and byte offsets.
-    """
-
-    __slots__ = ("_data", "_end", "_f64x3", "_pos", "_time", "_u32")
-
-    def __init__(self, data: bytes | memoryview) -> None:
-        data = data if isinstance(data, bytes) else bytes(data)
-        structs = _CDR_STRUCTS.get(data[:2])
-        if structs is None or len(data) < _CDR_ENCAPSULATION_SIZE:
-            raise MessageError(f"not an XCDR1 payload (starts {data[:4].hex() or 'empty'})")
-        self._u32, self._time, self._f64x3 = structs
-        self._data = data
-        self._end = len(data)
-        self._pos = _CDR_ENCAPSULATION_SIZE
-
-    def _take(self, size: int, align: int, what: str) -> int:
-        """Offset of the next ``size`` bytes after aligning to ``align``; advances past them."""
-        start = self._pos + (-(self._pos - _CDR_ENCAPSULATION_SIZE) % align)
-        end = start + size
-        if end > self._end:
-            raise MessageError(f"CDR payload of {self._end} bytes ends inside {what} "
-                               f"(bytes {start}..{end})")
-        self._pos = end
-        return start
-
-    def uint8(self, what: str = "uint8") -> int:
-        """A uint8 / byte / bool field."""
-        return self._data[self._take(1, 1, what)]
-
-    def uint32(self, what: str = "uint32") -> int:
-        """A uint32 field (also a sequence or string length)."""
-        return self._u32.unpack_from(self._data, self._take(4, 4, what))[0]
-
-    def time(self) -> SimpleNamespace:
-        """A builtin_interfaces/Time."""
-        sec, nanosec = self._time.unpack_from(self._data, self._take(8, 4, "a stamp"))
-        return SimpleNamespace(sec=sec, nanosec=nanosec)
-
-    def vector3(self) -> SimpleNamespace:
-        """A geometry_msgs/Vector3."""
-        x, y, z = self._f64x3.unpack_from(self._data, self._take(24, 8, "a Vector3"))
-        return SimpleNamespace(x=x, y=y, z=z)
-
-    def string(self, what: str = "a string") -> str:
-        """A string field; see :meth:`strings`."""
-        return self.strings(1, what)[0]
-
-    def strings(self, count: int, what: str = "a string") -> list[str]:
-        """``count`` consecutive string fields, read as rclpy does: the bytes up to the first
-        NUL (Fast CDR counts the terminating NUL in the length), decoded as UTF-8 with
-        invalid bytes replaced."""
-        data, pos, end = self._data, self._pos, self._end
-        length = self._u32.unpack_from
-        out = []
-        for _ in range(count):
-            pos += -(pos - _CDR_ENCAPSULATION_SIZE) % 4
-            if pos + 4 > end:
-                raise MessageError(f"CDR payload of {end} bytes ends inside the length of {what}"
-                                   f" (byte {pos})")
-            stop = pos + 4 + length(data, pos)[0]
-            if stop > end:
-                raise MessageError(f"CDR payload of {end} bytes ends inside {what} "
-                                   f"(bytes {pos + 4}..{stop})")
-            out.append(data[pos + 4:stop].partition(b"\0")[0].decode("utf-8", "replace"))
-            pos = stop
-        self._pos = pos
-        return out
-
-    def uint8_sequence(self, what: str = "a uint8[]") -> memoryview:
-        """A ``uint8[]`` as a zero-copy view of the payload."""
-        n = self.uint32(what)
-        start = self._take(n, 1, what)
-        return memoryview(self._data)[start:start + n]
-
-    def sequence_length(self, what: str, min_item_size: int) -> int:
-        """The length of a sequence whose items take at least ``min_item_size`` bytes each."""
-        n = self.uint32(what)
-        if n * min_item_size > self._end - self._pos:
-            raise MessageError(f"CDR payload: {what} claims {n} items, only "
-                               f"{self._end - self._pos} bytes are left")
-        return n
-
-
-def _cdr_header(r: CdrReader) -> SimpleNamespace:
-    return SimpleNamespace(stamp=r.time(), frame_id=r.string("header.frame_id"))
-
-
-def _cdr_twist(r: CdrReader) -> SimpleNamespace:
-    return SimpleNamespace(linear=r.vector3(), angular=r.vector3())
-
-
-def image_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
-    """The fields of a serialized sensor_msgs/Image (``data`` zero copy)."""
-    r = CdrReader(data)
-    return SimpleNamespace(header=_cdr_header(r), height=r.uint32("height"),
-                           width=r.uint32("width"), encoding=r.string("encoding"),
-                           is_bigendian=r.uint8("is_bigendian"), step=r.uint32("step"),
-                           data=r.uint8_sequence("data"))
-
-
-def twist_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
-    """The fields of a serialized geometry_msgs/Twist."""
-    return _cdr_twist(CdrReader(data))
-
-
-def twist_stamped_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
-    """The fields of a serialized geometry_msgs/TwistStamped."""
-    r = CdrReader(data)
-    return SimpleNamespace(header=_cdr_header(r), twist=_cdr_twist(r))
-
-
-def diagnostic_array_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
-    """The fields of a serialized diagnostic_msgs/DiagnosticArray (``level`` as 1 byte)."""
-    r = CdrReader(data)
-    header = _cdr_header(r)
-    status = []
-    for _ in range(r.sequence_length("status", 17)):
-        level = bytes((r.uint8("level"),))
-        name, message, hardware_id = r.strings(3, "a status name, message or hardware_id")
-        pairs = r.strings(2 * r.sequence_length("values", 8), "a key or value")
-        values = [SimpleNamespace(key=k, value=v) for k, v in zip(pairs[::2], pairs[1::2],
-                                                                   strict=True)]
-        status.append(SimpleNamespace(level=level, name=name, message=message,
-                                      hardware_id=hardware_id, values=values))
-    return SimpleNamespace(header=header, status=status)
-
-
-CDR_READERS: dict[str, Callable[[bytes | memoryview], SimpleNamespace]] = {
-    "sensor_msgs/msg/Image": image_from_cdr,
-    "diagnostic_msgs/msg/DiagnosticArray": diagnostic_array_from_cdr,
-    "geometry_msgs/msg/Twist": twist_from_cdr,
-    "geometry_msgs/msg/TwistStamped": twist_stamped_from_cdr,
-}
-"""Type name -> reader of its serialized form, for the types replay transitions need."""
+    return readonly_view(msg.data, np.float32)

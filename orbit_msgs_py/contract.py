@@ -83,6 +83,8 @@ from orbit_msgs_py.names import (
     STEP_INFO_STATUS,
     STEP_NS,
     STEP_S,
+    TOPIC_NAMES,
+    TOPIC_TYPES,
     absolute_name,
     step_stamp_ns,
 )
@@ -181,26 +183,26 @@ class TopicSpec:
 
 
 TOPICS: dict[str, TopicSpec] = {
-    spec_key: TopicSpec(*fields)
-    for spec_key, *fields in (
-        ("clock", "/clock", Clock, CLOCK_QOS),
-        ("image", "camera/image_raw", Image, SENSOR_PUB_QOS, SENSOR_QOS),
-        ("camera_info", "camera/camera_info", CameraInfo, SENSOR_PUB_QOS, SENSOR_QOS),
-        ("scan", "scan", LaserScan, SENSOR_PUB_QOS, SENSOR_QOS),
-        ("odom", "odom", Odometry, RELIABLE_QOS),
-        ("tf", "/tf", TFMessage, TF_QOS),
-        ("tf_static", "/tf_static", TFMessage, TF_STATIC_QOS),
-        ("target", "ground_truth/target", PoseStamped, RELIABLE_QOS),
-        ("obstacles", "ground_truth/obstacles", MarkerArray, LATCHED_QOS),
-        ("reference", "orbit/reference", PoseStamped, RELIABLE_QOS),
-        ("reference_path", "orbit/reference_path", Path, RELIABLE_QOS),
-        ("cmd_vel", "cmd_vel", Twist, RELIABLE_QOS),
-        ("policy_cmd_vel", "policy/cmd_vel", Twist, RELIABLE_QOS),
-        ("teacher_cmd_vel", "teacher/cmd_vel", TwistStamped, RELIABLE_QOS),
-        ("reward", "orbit/reward", DiagnosticArray, RELIABLE_QOS),
-        ("step_info", "orbit/step_info", DiagnosticArray, RELIABLE_QOS),
-        ("shot_command", "orbit/shot", DiagnosticArray, LATCHED_QOS),
-        ("diagnostics", "/diagnostics", DiagnosticArray, RELIABLE_QOS),
+    role: TopicSpec(TOPIC_NAMES[role], *fields)
+    for role, *fields in (
+        ("clock", Clock, CLOCK_QOS),
+        ("image", Image, SENSOR_PUB_QOS, SENSOR_QOS),
+        ("camera_info", CameraInfo, SENSOR_PUB_QOS, SENSOR_QOS),
+        ("scan", LaserScan, SENSOR_PUB_QOS, SENSOR_QOS),
+        ("odom", Odometry, RELIABLE_QOS),
+        ("tf", TFMessage, TF_QOS),
+        ("tf_static", TFMessage, TF_STATIC_QOS),
+        ("target", PoseStamped, RELIABLE_QOS),
+        ("obstacles", MarkerArray, LATCHED_QOS),
+        ("reference", PoseStamped, RELIABLE_QOS),
+        ("reference_path", Path, RELIABLE_QOS),
+        ("cmd_vel", Twist, RELIABLE_QOS),
+        ("policy_cmd_vel", Twist, RELIABLE_QOS),
+        ("teacher_cmd_vel", TwistStamped, RELIABLE_QOS),
+        ("reward", DiagnosticArray, RELIABLE_QOS),
+        ("step_info", DiagnosticArray, RELIABLE_QOS),
+        ("shot_command", DiagnosticArray, LATCHED_QOS),
+        ("diagnostics", DiagnosticArray, RELIABLE_QOS),
     )
 }
 """The contract keyed by role (``TOPICS["image"].name == "camera/image_raw"``). Names are
@@ -292,6 +294,8 @@ __all__ = [
     "TF_QOS",
     "TF_STATIC_QOS",
     "TOPICS",
+    "TOPIC_NAMES",
+    "TOPIC_TYPES",
     "TopicSpec",
     "absolute_name",
     "msg_class",

@@ -1,4 +1,5 @@
-"""The ROS-free part of the orbit topic contract: sizes, keys, frame ids and step time.
+"""The ROS-free part of the orbit topic contract: topic names and types, sizes, keys, frame
+ids and step time.
 
 Everything here is plain Python, so the ROS-free cores (the sim, the MPC, the policy, the
 trainer's assembly, the suites) use the contract without rclpy or any message package
@@ -46,6 +47,53 @@ STEP_INFO_SHOT = ("shot_radius", "shot_altitude", "shot_speed")
 counts the shots started."""
 
 
+TOPIC_NAMES = {
+    "clock": "/clock",
+    "image": "camera/image_raw",
+    "camera_info": "camera/camera_info",
+    "scan": "scan",
+    "odom": "odom",
+    "tf": "/tf",
+    "tf_static": "/tf_static",
+    "target": "ground_truth/target",
+    "obstacles": "ground_truth/obstacles",
+    "reference": "orbit/reference",
+    "reference_path": "orbit/reference_path",
+    "cmd_vel": "cmd_vel",
+    "policy_cmd_vel": "policy/cmd_vel",
+    "teacher_cmd_vel": "teacher/cmd_vel",
+    "reward": "orbit/reward",
+    "step_info": "orbit/step_info",
+    "shot_command": "orbit/shot",
+    "diagnostics": "/diagnostics",
+}
+"""The default name of every contract topic by role: relative (resolved in the node's
+namespace) unless ROS needs it global. :data:`orbit_msgs_py.contract.TOPICS` pairs each with
+its message class and QoS."""
+TOPIC_TYPES = {
+    "clock": "rosgraph_msgs/msg/Clock",
+    "image": "sensor_msgs/msg/Image",
+    "camera_info": "sensor_msgs/msg/CameraInfo",
+    "scan": "sensor_msgs/msg/LaserScan",
+    "odom": "nav_msgs/msg/Odometry",
+    "tf": "tf2_msgs/msg/TFMessage",
+    "tf_static": "tf2_msgs/msg/TFMessage",
+    "target": "geometry_msgs/msg/PoseStamped",
+    "obstacles": "visualization_msgs/msg/MarkerArray",
+    "reference": "geometry_msgs/msg/PoseStamped",
+    "reference_path": "nav_msgs/msg/Path",
+    "cmd_vel": "geometry_msgs/msg/Twist",
+    "policy_cmd_vel": "geometry_msgs/msg/Twist",
+    "teacher_cmd_vel": "geometry_msgs/msg/TwistStamped",
+    "reward": "diagnostic_msgs/msg/DiagnosticArray",
+    "step_info": "diagnostic_msgs/msg/DiagnosticArray",
+    "shot_command": "diagnostic_msgs/msg/DiagnosticArray",
+    "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+"""The ROS type name of every contract topic by role, for readers without the message
+classes (a test checks it against :data:`orbit_msgs_py.contract.TOPICS`)."""
+
+
 def absolute_name(name: str, namespace: str = "/") -> str:
     """``name`` resolved in ``namespace`` (no remapping, no ``~``): ``camera/image_raw`` in
     ``/drone1`` is ``/drone1/camera/image_raw``; an absolute name stays as it is."""
@@ -84,6 +132,8 @@ __all__ = [
     "STEP_INFO_STATUS",
     "STEP_NS",
     "STEP_S",
+    "TOPIC_NAMES",
+    "TOPIC_TYPES",
     "absolute_name",
     "step_stamp_ns",
 ]

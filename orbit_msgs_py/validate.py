@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from orbit_msgs_py.contract import (
+from orbit_msgs_py.names import (
     BASE_FRAME,
     BOXES_NS,
     CAMERA_OPTICAL_FRAME,

@@ -5,7 +5,9 @@ skipped inside each chunk before anything is parsed (:meth:`BagReader.messages` 
 order), and the messages are decoded straight from their CDR bytes
 (:data:`orbit_msgs_py.codecs.CDR_READERS`) unless ``decoder="rclpy"`` asks for rclpy's
 deserialisation. Both give the same fields, so the same transitions. The pieces are joined by
-stamp with the trainer node's :class:`~orbit_trainer.assembly.TransitionAssembler`.
+stamp with the trainer node's :class:`~orbit_trainer.assembly.TransitionAssembler`, at the
+step period the bag itself records (:func:`step_period_ns`). The module imports no rclpy
+and no message package (rclpy only once ``decoder="rclpy"`` is used).
 """
 
 from __future__ import annotations
@@ -14,9 +16,9 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any, Literal
 
-from orbit_msgs_py import codecs
-from orbit_msgs_py.bag import BagError, BagReader
-from orbit_msgs_py.contract import IMAGE_HEIGHT, IMAGE_WIDTH, STEP_NS, TOPICS, msg_class
+from orbit_msgs_py import cdr
+from orbit_msgs_py.bag_reader import BagError, BagReader
+from orbit_msgs_py.names import IMAGE_HEIGHT, IMAGE_WIDTH, TOPIC_NAMES, TOPIC_TYPES, absolute_name
 from orbit_msgs_py.validate import MessageError
 from orbit_policy.config import PolicyConfig
 from orbit_trainer.assembly import StepInfo, Transition, TransitionAssembler, store
@@ -24,30 +26,33 @@ from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.guard import TransitionGuard
 
 Decoder = Literal["cdr", "rclpy"]
-TRANSITION_TOPICS = {TOPICS[role].absolute: TOPICS[role].type_name
+IMAGE_TOPIC, STEP_INFO_TOPIC, REWARD_TOPIC, CMD_TOPIC = (
+    absolute_name(TOPIC_NAMES[role]) for role in ("image", "step_info", "reward", "cmd_vel"))
+TRANSITION_TOPICS = {absolute_name(TOPIC_NAMES[role]): TOPIC_TYPES[role]
                      for role in ("image", "step_info", "reward", "teacher_cmd_vel", "cmd_vel")}
 """Topic -> expected type of every piece of a transition."""
-CMD_TOPIC = TOPICS["cmd_vel"].absolute
-STEP_TOPICS = (TOPICS["step_info"].absolute, TOPICS["image"].absolute)
+STEP_TOPICS = (STEP_INFO_TOPIC, IMAGE_TOPIC)
 """The topics that mark a step as seen: ``/cmd_vel`` answers the newest of them."""
 
 
 def _pieces(topic: str, msg: Any) -> tuple[int, dict[str, Any]]:
     """Stamp and assembler pieces of a decoded message (``/cmd_vel`` has no stamp: -1)."""
     if topic == CMD_TOPIC:
-        return -1, {"action": codecs.decode_twist(msg)}
-    ns = codecs.stamp_ns(msg)
-    if topic == TOPICS["image"].absolute:
-        return ns, {"obs": codecs.decode_image(msg, IMAGE_HEIGHT, IMAGE_WIDTH).copy()}
-    if topic == TOPICS["step_info"].absolute:
-        return ns, {"info": StepInfo.from_dict(codecs.decode_step_info(msg))}
-    if topic == TOPICS["reward"].absolute:
-        return ns, {"reward": codecs.decode_reward(msg)["total"]}
-    return ns, {"mpc_action": codecs.decode_twist_stamped(msg)}
+        return -1, {"action": cdr.decode_twist(msg)}
+    ns = cdr.stamp_ns(msg)
+    if topic == IMAGE_TOPIC:
+        return ns, {"obs": cdr.decode_image(msg, IMAGE_HEIGHT, IMAGE_WIDTH).copy()}
+    if topic == STEP_INFO_TOPIC:
+        return ns, {"info": StepInfo.from_dict(cdr.decode_step_info(msg))}
+    if topic == REWARD_TOPIC:
+        return ns, {"reward": cdr.decode_reward(msg)["total"]}
+    return ns, {"mpc_action": cdr.decode_twist_stamped(msg)}
 
 
 def _rclpy_reader(type_name: str) -> Callable[[bytes], Any]:
     from rclpy.serialization import deserialize_message
+
+    from orbit_msgs_py.contract import msg_class
 
     cls = msg_class(type_name)
 
@@ -71,13 +76,39 @@ def _readers(reader: BagReader, decoder: Decoder) -> dict[str, Callable[[Any], A
         if type_name != expected:
             raise BagError(f"{reader.path}: topic {topic} has type {type_name or '(none)'}, "
                            f"expected {expected}")
-        readers[topic] = (codecs.CDR_READERS[type_name] if decoder == "cdr"
+        readers[topic] = (cdr.CDR_READERS[type_name] if decoder == "cdr"
                           else _rclpy_reader(type_name))
     return readers
 
 
+def step_period_ns(reader: BagReader, read: Callable[[Any], Any]) -> int | None:
+    """The step period T (ns) of a recording, from its step infos (``read`` turns a payload
+    into a message): step k of an episode is stamped ``offset + k * T``, so two step infos of
+    one episode, steps k < j, give T = (t_j - t_k) / (j - k) exactly. That is the period the
+    recording's stamps were made with, whatever scene the reader has. Only the first steps are
+    read (file order). None when no episode has two steps (then there is no transition either);
+    BagError when the stamps are not whole steps apart. Malformed step infos are skipped."""
+    first: dict[int, tuple[int, int]] = {}
+    for m in reader.messages(topics=STEP_INFO_TOPIC, decode="raw", log_time_order=False):
+        try:
+            msg = read(m.message)
+            info = cdr.decode_step_info(msg)
+        except MessageError:
+            continue
+        k, ns = int(info["step"]), cdr.stamp_ns(msg)
+        k0, ns0 = first.setdefault(int(info["episode"]), (k, ns))
+        if k == k0:
+            continue
+        period, rest = divmod(ns - ns0, k - k0)
+        if period <= 0 or rest:
+            raise BagError(f"{reader.path}: steps {k0} and {k} of episode {info['episode']} are "
+                           f"stamped {ns0} and {ns} ns: not whole steps of one period apart")
+        return period
+    return None
+
+
 def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder = "cdr",
-                    step_ns: int = STEP_NS) -> tuple[list[Transition], dict[str, int]]:
+                    ) -> tuple[list[Transition], dict[str, int]]:
     """The replay transitions of recorded runs, joined by stamp.
 
     Image, step info, reward and ``/teacher/cmd_vel`` carry the stamp of their step;
@@ -89,18 +120,22 @@ def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder
     topics out of order, and such a step is dropped for lack of an action. Each bag is assembled
     on its own (stamps restart per run). A malformed message is dropped and counted. Returns
     the transitions and the counts of dropped steps and malformed messages by reason; a bag
-    that cannot be read raises :class:`BagError`. ``step_ns`` is the recording scene's step
-    period (its ``dt``).
+    that cannot be read raises :class:`BagError`. Each bag is joined at its own step period
+    (:func:`step_period_ns`).
     """
     if decoder not in ("cdr", "rclpy"):
         raise ValueError(f"decoder must be 'cdr' or 'rclpy', not {decoder!r}")
     transitions: list[Transition] = []
     dropped: Counter[str] = Counter()
     for path in paths:
-        assembler = TransitionAssembler(step_ns, require_mpc=require_mpc)
         newest = -1
         with BagReader(path) as reader:
             readers = _readers(reader, decoder)
+            step_ns = (step_period_ns(reader, readers[STEP_INFO_TOPIC])
+                       if STEP_INFO_TOPIC in readers else None)
+            if step_ns is None:
+                continue
+            assembler = TransitionAssembler(step_ns, require_mpc=require_mpc)
             for m in reader.messages(topics=list(readers), decode="raw", log_time_order=False):
                 try:
                     ns, pieces = _pieces(m.topic, readers[m.topic](m.message))
@@ -119,14 +154,13 @@ def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder
 
 
 def prefill(buffer: ReplayBuffer, paths: list[str], require_mpc: bool = True,
-            guard: TransitionGuard | None = None, step_ns: int = STEP_NS) -> dict[str, Any]:
+            guard: TransitionGuard | None = None) -> dict[str, Any]:
     """Store the transitions of recorded runs in a replay buffer through ``guard`` (None: one
     with the default policy's velocity box); what was stored, dropped and rejected.
     Every observation must hold the keys the buffer stores (the step infos record the shot
-    lag and the shot), else BagError and nothing is stored. ``step_ns``: as in
-    :func:`bag_transitions`."""
+    lag and the shot), else BagError and nothing is stored."""
     guard = guard or TransitionGuard(PolicyConfig().action_high)
-    transitions, dropped = bag_transitions(paths, require_mpc, step_ns=step_ns)
+    transitions, dropped = bag_transitions(paths, require_mpc)
     missing = sorted({k for t in transitions for o in (t.obs, t.next_obs)
                       for k in buffer.keys if k not in o})
     if missing:

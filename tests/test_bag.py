@@ -54,15 +54,16 @@ from orbit_msgs_py.contract import (
     spec_for_topic,
     step_stamp_ns,
 )
-from orbit_trainer.from_bag import bag_transitions
+from orbit_trainer.from_bag import bag_transitions, step_period_ns
 
 REPO = Path(__file__).resolve().parents[1]
 RNG = np.random.default_rng(1)
 
 
-def step_messages(k: int, episode: int, steps_per_episode: int) -> list[tuple[str, object]]:
-    """One sim step's worth of messages on the contract's topics."""
-    ns = step_stamp_ns(k)
+def step_messages(k: int, episode: int, steps_per_episode: int,
+                  step_ns: int = STEP_NS) -> list[tuple[str, object]]:
+    """One sim step's worth of messages on the contract's topics (step period ``step_ns``)."""
+    ns = step_stamp_ns(k, step_ns=step_ns)
     rgb = RNG.integers(0, 256, (84, 84, 3), dtype=np.uint8)
     terms = dict(zip(REWARD_TERMS, RNG.normal(size=len(REWARD_TERMS)).tolist(), strict=True))
     step = k % steps_per_episode
@@ -77,7 +78,8 @@ def step_messages(k: int, episode: int, steps_per_episode: int) -> list[tuple[st
             TOPICS["obstacles"].absolute,
             c.encode_obstacles(RNG.uniform(0.5, 2, (3, 7)), RNG.uniform(0.5, 2, (3, 4)), ns),
         ),
-        (TOPICS["reference_path"].absolute, c.encode_reference_path(RNG.normal(size=(10, 3)), ns)),
+        (TOPICS["reference_path"].absolute,
+         c.encode_reference_path(RNG.normal(size=(10, 3)), ns, step_ns=step_ns)),
         (TOPICS["reward"].absolute, c.encode_reward(terms, ns)),
         (
             TOPICS["step_info"].absolute,
@@ -89,14 +91,17 @@ def step_messages(k: int, episode: int, steps_per_episode: int) -> list[tuple[st
     ]
 
 
-def write_bag(path: Path, steps: int = 30, steps_per_episode: int = 12, **kw):
+def write_bag(path: Path, steps: int = 30, steps_per_episode: int = 12, step_ns: int = STEP_NS,
+              **kw):
     """Write ``steps`` steps; returns the list of (topic, msg, log_time_ns) in write order."""
     written = []
     with BagWriter(path, **kw) as bag:
         for k in range(steps):
-            for topic, msg in step_messages(k, k // steps_per_episode, steps_per_episode):
-                log_ns = step_stamp_ns(k) + 1000
-                bag.write_msg(topic, msg, log_ns, step_stamp_ns(k))
+            ns = step_stamp_ns(k, step_ns=step_ns)
+            for topic, msg in step_messages(k, k // steps_per_episode, steps_per_episode,
+                                            step_ns):
+                log_ns = ns + 1000
+                bag.write_msg(topic, msg, log_ns, ns)
                 written.append((topic, msg, log_ns))
     return written
 
@@ -672,10 +677,18 @@ def test_bag_transitions_equal_the_bag_fields_with_either_decoder(good_bag):
     slow, slow_dropped = bag_transitions([str(path)], decoder="rclpy")
     assert_transitions_equal(slow, fast)
     assert dropped == slow_dropped == {"episode cut": 2, "no next info": 1}
+    assert_transitions_match(fast, written, STEP_NS)
+    with pytest.raises(ValueError, match="decoder"):
+        bag_transitions([str(path)], decoder="mcap")
+
+
+def assert_transitions_match(transitions: list, written: list, step_ns: int) -> None:
+    """The transitions of write_bag's 30 steps (episodes of 12) equal the written fields."""
     by_stamp = {(topic, log_ns - 1000): msg for topic, msg, log_ns in written}  # see write_bag
-    assert len(fast) == 11 + 11 + 5 and sum(t.first for t in fast) == 3
-    for t in fast:
-        nxt = t.ns + STEP_NS
+    assert len(transitions) == 11 + 11 + 5 and sum(t.first for t in transitions) == 3
+    for t in transitions:
+        assert t.ns == step_stamp_ns(12 * t.episode + t.step, step_ns=step_ns)
+        nxt = t.ns + step_ns
         np.testing.assert_array_equal(t.obs["image"],
                                       c.decode_image(by_stamp["/camera/image_raw", t.ns]))
         np.testing.assert_array_equal(t.next_obs["image"],
@@ -684,8 +697,41 @@ def test_bag_transitions_equal_the_bag_fields_with_either_decoder(good_bag):
         np.testing.assert_array_equal(
             t.mpc_action, c.decode_twist_stamped(by_stamp["/teacher/cmd_vel", t.ns]))
         assert t.reward == c.decode_reward(by_stamp["/orbit/reward", nxt])["total"]
-    with pytest.raises(ValueError, match="decoder"):
-        bag_transitions([str(path)], decoder="mcap")
+
+
+def test_bag_transitions_join_at_the_step_period_the_bag_records(tmp_path):
+    """A scene with dt = 0.25 s: the bag's stamps give the period (a fixed 0.4 s joins none)."""
+    path, step_ns = tmp_path / "dt_0_25.mcap", 250_000_000
+    written = write_bag(path, step_ns=step_ns)
+    with BagReader(path) as reader:
+        assert step_period_ns(reader, c.CDR_READERS[TOPICS["step_info"].type_name]) == step_ns
+    transitions, dropped = bag_transitions([str(path)])
+    assert dropped == {"episode cut": 2, "no next info": 1}  # as at 0.4 s
+    assert_transitions_match(transitions, written, step_ns)
+
+
+def test_the_step_period_needs_two_steps_of_an_episode_whole_steps_apart(tmp_path):
+    read = c.CDR_READERS[TOPICS["step_info"].type_name]
+    topic = TOPICS["step_info"].absolute
+    cases = {"one_step_each": [(0, 0, 0), (0, 1, 400), (0, 2, 800)],  # (step, episode, ms)
+             "resent": [(3, 0, 1200), (3, 0, 1200), (5, 0, 2000)],
+             "uneven": [(0, 0, 0), (3, 0, 1000)]}
+    periods = {}
+    for name, steps in cases.items():
+        path = tmp_path / f"{name}.mcap"
+        with BagWriter(path) as bag:
+            for step, episode, ms in steps:
+                ns = ms * 1_000_000
+                bag.write_msg(topic, c.encode_step_info({"step": step, "episode": episode}, ns),
+                              ns)
+        with BagReader(path) as reader:
+            try:
+                periods[name] = step_period_ns(reader, read)
+            except BagError as exc:
+                periods[name] = str(exc)
+    assert periods["one_step_each"] is None
+    assert periods["resent"] == 400_000_000  # a repeated step is skipped
+    assert "not whole steps of one period apart" in periods["uneven"]
 
 
 def test_bag_transitions_count_malformed_messages_and_reject_bad_bags(tmp_path):

@@ -14,22 +14,20 @@ ROS_MODULES = ("builtin_interfaces", "diagnostic_msgs", "geometry_msgs", "nav_ms
                "rcl_interfaces", "rclpy", "rosgraph_msgs", "sensor_msgs", "std_msgs", "std_srvs",
                "tf2_msgs", "visualization_msgs")
 """rclpy and every message package the graph uses."""
-ROS_SIDE = {"orbit_trainer.from_bag"}
-"""Modules of the core packages that are ROS adapters besides the nodes: ``from_bag`` decodes
-recorded messages into their classes (``orbit_msgs_py.codecs``)."""
 
 
 def core_modules() -> list[str]:
-    """Every module of orbit_sim, orbit_mpc, orbit_policy and orbit_trainer but the nodes and
-    :data:`ROS_SIDE`, the suite, and the ROS-free part of orbit_msgs_py."""
+    """Every module of orbit_sim, orbit_mpc, orbit_policy and orbit_trainer but the nodes, the
+    suite, and the ROS-free part of orbit_msgs_py."""
     modules = []
     for package in ("orbit_sim", "orbit_mpc", "orbit_policy", "orbit_trainer"):
         for path in sorted((REPO / package).glob("*.py")):
             name = package if path.stem == "__init__" else f"{package}.{path.stem}"
-            if not path.stem.endswith("node") and name not in ROS_SIDE:
+            if not path.stem.endswith("node"):
                 modules.append(name)
     return [*modules, "orbit_cli.suite", "orbit_msgs_py.names", "orbit_msgs_py.frames",
-            "orbit_msgs_py.stamp_join"]
+            "orbit_msgs_py.stamp_join", "orbit_msgs_py.validate", "orbit_msgs_py.cdr",
+            "orbit_msgs_py.bag_reader"]
 
 
 def import_blocked(modules: list[str]) -> dict[str, str]:
@@ -52,8 +50,9 @@ def import_blocked(modules: list[str]) -> dict[str, str]:
 
 def test_ros_free_cores_import_without_rclpy():
     modules = core_modules()
-    assert {"orbit_trainer.assembly", "orbit_sim.env", "orbit_sim.episode_runner",
-            "orbit_mpc.teacher", "orbit_policy.shot", "orbit_cli.suite"} <= set(modules)
+    assert {"orbit_trainer.assembly", "orbit_trainer.from_bag", "orbit_sim.env",
+            "orbit_sim.episode_runner", "orbit_mpc.teacher", "orbit_policy.shot",
+            "orbit_cli.suite"} <= set(modules)
     assert not [m for m in modules if m.endswith("node")]
     errors = import_blocked(modules)
     assert set(errors) == set(modules)
@@ -61,9 +60,17 @@ def test_ros_free_cores_import_without_rclpy():
 
 
 def test_the_blocker_blocks():
-    errors = import_blocked(["orbit_msgs_py.contract", "orbit_trainer.from_bag",
-                             "orbit_policy.node"])
+    errors = import_blocked(["orbit_msgs_py.contract", "orbit_msgs_py.codecs",
+                             "orbit_msgs_py.bag", "orbit_policy.node"])
     assert all("is blocked" in e for e in errors.values()), errors
+
+
+def test_the_ros_free_topic_names_and_types_are_the_contracts():
+    from orbit_msgs_py.contract import TOPICS
+    from orbit_msgs_py.names import TOPIC_NAMES, TOPIC_TYPES
+
+    assert {role: spec.name for role, spec in TOPICS.items()} == TOPIC_NAMES
+    assert {role: spec.type_name for role, spec in TOPICS.items()} == TOPIC_TYPES
 
 
 def test_the_default_step_is_the_default_scenes_dt():
