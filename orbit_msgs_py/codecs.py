@@ -332,15 +332,18 @@ def encode_odom(
     velocity: np.ndarray,
     ns: int,
     yaw_rate: float = 0.0,
+    frame_id: str = ODOM_FRAME,
+    child_frame_id: str = BASE_FRAME,
 ) -> Odometry:
-    """nav_msgs/Odometry ``odom -> base_link``; ``velocity`` is given in ``odom``.
+    """nav_msgs/Odometry ``odom -> base_link`` (``frame_id -> child_frame_id``); ``velocity``
+    is given in ``odom``.
 
     As nav_msgs prescribes, the message's twist is expressed in the child frame (base_link),
     so the velocity is rotated by ``-yaw`` on the wire; :func:`decode_odom` rotates it back.
     """
     msg = Odometry()
-    _header(msg, ns, ODOM_FRAME)
-    msg.child_frame_id = BASE_FRAME
+    _header(msg, ns, frame_id)
+    msg.child_frame_id = child_frame_id
     msg.pose.pose = _pose(position, yaw)
     v_body = _rotate_z(_vec(velocity, 3, "velocity"), -float(yaw))
     msg.twist.twist = encode_twist(v_body, yaw_rate)

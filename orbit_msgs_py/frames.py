@@ -5,13 +5,20 @@ left, z up; the sim's position and yaw) -> ``camera_link`` (the fixed gimbal: ba
 pitched by the scene's ``camera.pitch_deg``, negative looks down) -> ``camera_optical_frame``
 (z forward, x right, y down: images and camera info are stamped in it); ``base_link`` ->
 ``lidar`` (the LiDAR at the base_link origin with its axes; scans are stamped in it).
-Quaternions are ``(x, y, z, w)`` as in geometry_msgs. :mod:`orbit_msgs_py.codecs` turns
+Quaternions are ``(x, y, z, w)`` as in geometry_msgs.
+
+Several drones in one TF tree: the sim prefixes every frame id it publishes with its
+``frame_prefix`` (robot_state_publisher's convention, :func:`frame_prefix`: ``drone1/`` in the
+namespace ``/drone1``, nothing in the root namespace), so ``drone1/base_link`` and
+``drone2/base_link`` are two frames; consumers accept a frame under any such prefix
+(:func:`frame_matches`). :mod:`orbit_msgs_py.codecs` turns
 :class:`Transform` lists into tf2_msgs/TFMessage and :class:`PinholeCamera` into
 sensor_msgs/CameraInfo.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -31,6 +38,19 @@ y = -body z."""
 DISTORTION_MODEL = "plumb_bob"
 
 
+def frame_prefix(namespace: str) -> str:
+    """The default frame prefix of a node in ``namespace``: empty in the root namespace, else
+    the namespace without its leading slash plus ``/`` (``/fleet/d2`` -> ``fleet/d2/``)."""
+    name = namespace.strip("/")
+    return f"{name}/" if name else ""
+
+
+def frame_matches(frame_id: str, expected: str) -> bool:
+    """Whether ``frame_id`` is ``expected`` or ``expected`` under a prefix that ends in ``/``
+    (``drone1/base_link`` is a ``base_link``; ``laser_base_link`` is not)."""
+    return frame_id == expected or frame_id.endswith(f"/{expected}")
+
+
 @dataclass(frozen=True)
 class Transform:
     """One edge of the frame tree: the pose of ``child`` in ``parent``."""
@@ -43,6 +63,10 @@ class Transform:
     """Origin of ``child`` in ``parent`` (m)."""
     rotation: tuple[float, float, float, float]
     """Unit quaternion (x, y, z, w) rotating ``child`` axes into ``parent`` axes."""
+
+    def prefixed(self, prefix: str) -> Transform:
+        """This transform between the frames ``prefix + parent`` and ``prefix + child``."""
+        return dataclasses.replace(self, parent=prefix + self.parent, child=prefix + self.child)
 
     def matrix(self) -> np.ndarray:
         """The 4x4 homogeneous transform mapping ``child`` coordinates to ``parent``."""

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from orbit_msgs_py.frames import frame_matches
 from orbit_msgs_py.names import (
     BASE_FRAME,
     BOXES_NS,
@@ -92,10 +93,14 @@ def validate_stamp(stamp: Any, what: str = "header.stamp") -> None:
         raise MessageError(f"{what}.nanosec out of range ({stamp.nanosec})")
 
 
-def validate_header(header: Any, frame_id: str | None, what: str = "header") -> None:
-    """Stamp in range and, unless ``frame_id`` is None, the expected frame."""
+def validate_header(header: Any, frame_id: str | None, what: str = "header",
+                    exact: bool = False) -> None:
+    """Stamp in range and, unless ``frame_id`` is None, the expected frame: ``frame_id``
+    itself or, unless ``exact``, under a frame prefix (:func:`~orbit_msgs_py.frames.frame_matches`:
+    ``drone1/odom`` is an ``odom``)."""
     validate_stamp(header.stamp, f"{what}.stamp")
-    if frame_id is not None and header.frame_id != frame_id:
+    if frame_id is not None and not (header.frame_id == frame_id if exact
+                                     else frame_matches(header.frame_id, frame_id)):
         raise MessageError(f"{what}.frame_id is {header.frame_id!r}, expected {frame_id!r}")
 
 
@@ -185,7 +190,7 @@ def validate_odom(
 ) -> None:
     """Odometry ``odom -> base_link`` with a finite pose, unit quaternion and finite twist."""
     validate_header(msg.header, frame_id)
-    if child_frame_id is not None and msg.child_frame_id != child_frame_id:
+    if child_frame_id is not None and not frame_matches(msg.child_frame_id, child_frame_id):
         raise MessageError(
             f"odometry child_frame_id is {msg.child_frame_id!r}, expected {child_frame_id!r}"
         )
@@ -211,7 +216,7 @@ def validate_path(msg: Any, frame_id: str | None = ODOM_FRAME, min_poses: int = 
     validate_header(msg.header, frame_id)
     prev = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
     for i, ps in enumerate(msg.poses):
-        validate_header(ps.header, msg.header.frame_id, f"poses[{i}].header")
+        validate_header(ps.header, msg.header.frame_id, f"poses[{i}].header", exact=True)
         _pose(ps.pose, f"poses[{i}].pose")
         t = ps.header.stamp.sec * NS_PER_S + ps.header.stamp.nanosec
         if t <= prev:

@@ -8,8 +8,12 @@ Step k of an episode is published as ``/clock``, ground truth (target; obstacles
 latched), ``orbit/reference`` and its horizon, ``odom``, ``/tf`` (odom -> base_link),
 ``scan``, ``orbit/reward`` (transitions only, so from step 1 on), ``orbit/step_info``,
 ``camera/camera_info`` and, last, the image; ``/tf_static`` (the camera and LiDAR mounts,
-latched) once at start. Every per-step message is stamped ``t_k = offset + k * T`` (integer
-ns). The episode offset continues from the last stamp, so stamps never repeat within a run.
+latched) once at start. Every frame id carries the read-only parameter ``frame_prefix``
+(robot_state_publisher's convention; default '' in the root namespace, else the namespace
+without its leading slash plus '/': ``drone1/base_link`` under ``/drone1``), so the drones of
+several namespaced graphs stay apart in the one ``/tf`` tree. Every per-step message is
+stamped ``t_k = offset + k * T`` (integer ns). The episode offset continues from the last
+stamp, so stamps never repeat within a run.
 A topic without subscribers is not even encoded (lazy publishing; the latched obstacles are
 always published). ``/cmd_vel`` (Twist,
 base_link) is the action; a malformed one is logged and dropped; its angular part is ignored
@@ -77,7 +81,8 @@ from std_srvs.srv import Trigger
 from orbit_mpc.frames import world_to_base
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import TOPICS
-from orbit_msgs_py.frames import PinholeCamera, odom_transform, static_transforms
+from orbit_msgs_py.frames import PinholeCamera, frame_prefix, odom_transform, static_transforms
+from orbit_msgs_py.names import BASE_FRAME, CAMERA_OPTICAL_FRAME, LIDAR_FRAME, ODOM_FRAME
 from orbit_msgs_py.runtime import (
     ACK_TIMEOUT_S,
     NodeStartError,
@@ -169,6 +174,10 @@ class SimNode(OrbitNode):
         self.wait_cmd = self.param("wait_for_command", False,
                                    "realtime: also wait for a /cmd_vel publisher before step 0")
         self.cmd_input = self.param("cmd_input", "twist", f"command input, one of {CMD_INPUTS}")
+        self.frame_prefix = self.param("frame_prefix", frame_prefix(self.get_namespace()),
+                                       "prefix of every frame id published ('' in the root "
+                                       "namespace, else the namespace without its leading / "
+                                       "plus /: drone1/base_link)")
         if self.mode not in MODES:
             raise NodeStartError(f"parameter mode: {self.mode!r} is not one of {MODES}")
         if self.wait_subs < 0 or self.wait_timeout_s < 0:
@@ -191,7 +200,8 @@ class SimNode(OrbitNode):
         cam = self.env.scene.camera
         self.camera = PinholeCamera(cam.size, cam.size, cam.fov_deg)
         self.tf_static_pub = self.contract_publisher("tf_static")
-        self.tf_static_pub.publish(codecs.encode_transforms(static_transforms(cam.pitch_deg), 0))
+        self.tf_static_pub.publish(codecs.encode_transforms(
+            [t.prefixed(self.frame_prefix) for t in static_transforms(cam.pitch_deg)], 0))
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
         self.cmd_sub = self.command_subscription()
         self.contract_subscription("shot_command", self.on_shot)
@@ -410,23 +420,28 @@ class SimNode(OrbitNode):
         self.done = self.runner.done
 
     def encode(self, step: SimStep) -> Encoders:
-        """The messages of one step as (role, encoder), in publish order (image last)."""
-        ns, gt = step.ns, step.ground_truth
+        """The messages of one step as (role, encoder), in publish order (image last), every
+        frame id under ``frame_prefix``."""
+        ns, gt, prefix = step.ns, step.ground_truth, self.frame_prefix
+        odom, base, optical, lidar = (prefix + frame for frame in (
+            ODOM_FRAME, BASE_FRAME, CAMERA_OPTICAL_FRAME, LIDAR_FRAME))
         msgs = [
             ("clock", lambda: codecs.encode_clock(ns)),
-            ("obstacles", lambda: codecs.encode_obstacles(*step.obstacles, ns)),
-            ("target", lambda: codecs.encode_pose_stamped(gt.target, 0.0, ns)),
-            ("reference", lambda: codecs.encode_pose_stamped(gt.q_d, step.heading, ns)),
+            ("obstacles", lambda: codecs.encode_obstacles(*step.obstacles, ns, odom)),
+            ("target", lambda: codecs.encode_pose_stamped(gt.target, 0.0, ns, odom)),
+            ("reference", lambda: codecs.encode_pose_stamped(gt.q_d, step.heading, ns, odom)),
             ("reference_path", lambda: codecs.encode_reference_path(
-                gt.q_ref, ns, step_ns=self.runner.step_ns)),
-            ("odom", lambda: codecs.encode_odom(gt.q, gt.yaw, gt.a_prev, ns)),
-            ("tf", lambda: codecs.encode_transforms([odom_transform(gt.q, gt.yaw)], ns)),
+                gt.q_ref, ns, step_ns=self.runner.step_ns, frame_id=odom)),
+            ("odom", lambda: codecs.encode_odom(gt.q, gt.yaw, gt.a_prev, ns, frame_id=odom,
+                                                child_frame_id=base)),
+            ("tf", lambda: codecs.encode_transforms(
+                [odom_transform(gt.q, gt.yaw).prefixed(prefix)], ns)),
             ("scan", lambda: codecs.encode_scan(step.scan, ns, self.env.scene.lidar.range_max,
-                                                angle_min=0.0)),
+                                                angle_min=0.0, frame_id=lidar)),
             ("reward", lambda: codecs.encode_reward(step.reward_terms, ns)),
             ("step_info", lambda: codecs.encode_step_info(step.step_info, ns)),
-            ("camera_info", lambda: codecs.encode_camera_info(self.camera, ns)),
-            ("image", lambda: codecs.encode_image(step.image, ns)),
+            ("camera_info", lambda: codecs.encode_camera_info(self.camera, ns, optical)),
+            ("image", lambda: codecs.encode_image(step.image, ns, optical)),
         ]
         skip = {"reward"} if step.reward_terms is None else set()
         if step.obstacles is None:

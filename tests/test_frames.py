@@ -17,6 +17,8 @@ from orbit_msgs_py.frames import (
     ODOM_FRAME,
     PinholeCamera,
     Transform,
+    frame_matches,
+    frame_prefix,
     odom_transform,
     quaternion_matrix,
     static_transforms,
@@ -64,6 +66,15 @@ def test_odom_transform_places_base_link():
     t = odom_transform(np.array([1.0, -2.0, 3.0]), math.pi / 2)
     assert (t.parent, t.child, t.translation) == (ODOM_FRAME, BASE_FRAME, (1.0, -2.0, 3.0))
     np.testing.assert_allclose(t.matrix() @ [1, 0, 0, 1], [1, -1, 3, 1], atol=1e-12)
+
+
+def test_frame_prefix_follows_the_namespace_as_robot_state_publishers():
+    assert [frame_prefix(ns) for ns in ("/", "", "/drone1", "/fleet/drone_2/")] == [
+        "", "", "drone1/", "fleet/drone_2/"]
+    t = odom_transform(np.zeros(3), 0.0).prefixed("drone1/")
+    assert (t.parent, t.child) == ("drone1/odom", "drone1/base_link")
+    assert frame_matches("odom", "odom") and frame_matches("fleet/drone_2/odom", "odom")
+    assert not any(frame_matches(f, "odom") for f in ("drone1_odom", "odom2", "drone1/map"))
 
 
 def test_intrinsics_follow_the_scene_fov():

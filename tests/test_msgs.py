@@ -236,6 +236,26 @@ def test_scan_validation():
     msg.range_max = math.nan
     rejects(c.decode_scan, msg, "non-finite")
     rejects(c.decode_scan, c.encode_scan(np.ones(360), NS, 10.0, frame_id="laser"), "frame")
+    rejects(c.decode_scan, c.encode_scan(np.ones(360), NS, 10.0, frame_id="drone1/laser"),
+            "frame")
+
+
+def test_decoders_accept_the_frames_under_a_frame_prefix():
+    """A namespaced sim publishes drone1/odom, drone1/lidar, ...; consumers take them."""
+    c.decode_scan(c.encode_scan(np.ones(360), NS, 10.0, frame_id="drone1/lidar"))
+    c.decode_image(c.encode_image(np.zeros((84, 84, 3), np.uint8), NS,
+                                  "drone1/camera_optical_frame"))
+    state = c.decode_odom(c.encode_odom(np.ones(3), 0.5, np.zeros(3), NS,
+                                        frame_id="drone1/odom", child_frame_id="drone1/base_link"))
+    np.testing.assert_array_equal(state.position, np.ones(3))
+    path = c.decode_reference_path(c.encode_reference_path(np.ones((3, 3)), NS,
+                                                           frame_id="drone1/odom"))
+    assert path.positions.shape == (3, 3)
+    msg = c.encode_reference_path(np.ones((2, 3)), NS, frame_id="drone1/odom")
+    msg.poses[1].header.frame_id = "odom"  # the poses share the path's own frame exactly
+    rejects(c.decode_reference_path, msg, r"poses\[1\].header.frame_id")
+    rejects(c.decode_odom, c.encode_odom(np.ones(3), 0.0, np.zeros(3), NS,
+                                         child_frame_id="drone1/lidar"), "child_frame_id")
 
 
 # --- odometry, poses, twists ------------------------------------------------------------------

@@ -207,7 +207,8 @@ def test_two_namespaced_teacher_graphs_share_a_domain_without_cross_talk(
     """/drone1 and /drone2 fly side by side in lockstep: each sim hears only its own teacher
     (each flies exactly the in-process trajectory from its start; a second teacher's commands
     would be taken as answers to the wrong steps), and the recording of /drone1 holds its
-    resolved names plus /tf, /tf_static and the camera info, decoded field by field."""
+    resolved names plus /tf, /tf_static and the camera info, decoded field by field, every
+    frame under the drone's own prefix (drone1/base_link and drone2/base_link differ)."""
     bag = tmp_path / "drone1.mcap"
     runs = {}
     starts = {"/drone1": (0.0, 0.0), "/drone2": (3.0, -2.0)}
@@ -249,28 +250,43 @@ def test_two_namespaced_teacher_graphs_share_a_domain_without_cross_talk(
         tf = [m.message for m in reader.messages(topics=["/tf"])]
         static = [m.message for m in reader.messages(topics=["/tf_static"])]
         images = [m.message for m in reader.messages(topics=["/drone1/camera/image_raw"])]
-    # /tf is global: the bag of /drone1 holds both drones' odom -> base_link (docs/graph.md).
-    by_stamp: dict[int, list] = {}
+        frames = {t: {m.message.header.frame_id for m in reader.messages(topics=[t])}
+                  for t in ("/drone1/camera/image_raw", "/drone1/camera/camera_info",
+                            "/drone1/scan", "/drone1/ground_truth/target")}
+        odom = [m.message for m in reader.messages(topics=["/drone1/odom"])]
+    assert frames == {"/drone1/camera/image_raw": {f"drone1/{CAMERA_OPTICAL_FRAME}"},
+                      "/drone1/camera/camera_info": {f"drone1/{CAMERA_OPTICAL_FRAME}"},
+                      "/drone1/scan": {f"drone1/{LIDAR_FRAME}"},
+                      "/drone1/ground_truth/target": {f"drone1/{ODOM_FRAME}"}}
+    assert {(m.header.frame_id, m.child_frame_id) for m in odom} == {
+        (f"drone1/{ODOM_FRAME}", f"drone1/{BASE_FRAME}")}
+    # /tf is global: the bag of /drone1 holds both drones' odom -> base_link, told apart by
+    # their frame prefixes (docs/graph.md).
+    by_drone: dict[str, dict[int, object]] = {"drone1/": {}, "drone2/": {}}
     for m in tf:
         for ts in m.transforms:
-            assert (ts.header.frame_id, ts.child_frame_id) == (ODOM_FRAME, BASE_FRAME)
-            by_stamp.setdefault(codecs.stamp_ns(ts), []).append(ts)
+            prefix = ts.header.frame_id.removesuffix(ODOM_FRAME)
+            assert ts.child_frame_id == prefix + BASE_FRAME, ts
+            by_drone[prefix][codecs.stamp_ns(ts)] = ts  # a resent step comes twice
     image_stamps = [codecs.stamp_ns(m) for m in images]
-    assert image_stamps and set(image_stamps) <= set(by_stamp)  # every step, stamped alike
-    for stamp in image_stamps:
-        k = stamp // STEP_NS
-        mine = [ts for ts in by_stamp[stamp] if np.allclose(
-            [ts.transform.translation.x, ts.transform.translation.y,
-             ts.transform.translation.z], positions["/drone1"][k], rtol=0, atol=1e-12)]
-        assert len(mine) == 1, (k, by_stamp[stamp])
-        r = mine[0].transform.rotation
-        assert r.x == r.y == 0.0 and math.isclose(r.z ** 2 + r.w ** 2, 1.0)  # a yaw only
-    mounts = {ts.child_frame_id: ts for m in static for ts in m.transforms}
+    assert image_stamps and set(image_stamps) <= set(by_drone["drone1/"])  # stamped alike
+    assert by_drone["drone2/"], "the bag holds the other drone's transforms too"
+    for ns, drone in (("/drone1", "drone1/"), ("/drone2", "drone2/")):
+        for stamp, ts in by_drone[drone].items():
+            t = ts.transform.translation
+            np.testing.assert_allclose([t.x, t.y, t.z], positions[ns][stamp // STEP_NS],
+                                       rtol=0, atol=1e-12)
+            r = ts.transform.rotation
+            assert r.x == r.y == 0.0 and math.isclose(r.z ** 2 + r.w ** 2, 1.0)  # a yaw only
+    mounts = {ts.child_frame_id: ts for m in static for ts in m.transforms
+              if ts.child_frame_id.startswith("drone1/")}
     assert {c: ts.header.frame_id for c, ts in mounts.items()} == {
-        CAMERA_FRAME: BASE_FRAME, CAMERA_OPTICAL_FRAME: CAMERA_FRAME, LIDAR_FRAME: BASE_FRAME}
-    q = mounts[CAMERA_OPTICAL_FRAME].transform.rotation
+        f"drone1/{c}": f"drone1/{p}" for c, p in (
+            (CAMERA_FRAME, BASE_FRAME), (CAMERA_OPTICAL_FRAME, CAMERA_FRAME),
+            (LIDAR_FRAME, BASE_FRAME))}
+    q = mounts[f"drone1/{CAMERA_OPTICAL_FRAME}"].transform.rotation
     assert (q.x, q.y, q.z, q.w) == OPTICAL_ROTATION
-    q = mounts[CAMERA_FRAME].transform.rotation
+    q = mounts[f"drone1/{CAMERA_FRAME}"].transform.rotation
     np.testing.assert_allclose((q.x, q.y, q.z, q.w), axis_quaternion(1, math.radians(12.0)))
     for ts in mounts.values():
         v = ts.transform.translation
