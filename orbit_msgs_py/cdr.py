@@ -22,6 +22,7 @@ from orbit_msgs_py.names import (
     CAMERA_OPTICAL_FRAME,
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
+    NS_PER_S,
     REWARD_STATUS,
     REWARD_TERMS,
     STEP_INFO_REQUIRED,
@@ -30,7 +31,6 @@ from orbit_msgs_py.names import (
 from orbit_msgs_py.validate import (
     INT32_MAX,
     MAX_VALUE_CHARS,
-    NS_PER_S,
     MessageError,
     find_status,
     validate_diagnostic,

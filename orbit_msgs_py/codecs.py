@@ -79,6 +79,7 @@ from orbit_msgs_py.contract import (
     STEP_NS,
 )
 from orbit_msgs_py.frames import DISTORTION_MODEL, PinholeCamera, Transform
+from orbit_msgs_py.names import NS_PER_S, sec_to_ns
 from orbit_msgs_py.validate import (
     INT32_MAX,
     MessageError,
@@ -94,24 +95,10 @@ from orbit_msgs_py.validate import (
 )
 from orbit_policy.shot import ShotCommand
 
-NS_PER_S = 1_000_000_000
 _BOX_COLOR = (0.55, 0.55, 0.55, 1.0)
 _SPHERE_COLOR = (0.2, 0.6, 1.0, 0.25)
 
 # --- time -------------------------------------------------------------------------------------
-
-
-def sec_to_ns(seconds: float) -> int:
-    """Float seconds to the nearest integer nanosecond, exactly (no float rounding in between).
-
-    The binary value of ``seconds`` is scaled with integer arithmetic, so ``sec_to_ns(k * 0.4)
-    == k * 400_000_000`` wherever the float product is within half a nanosecond of the truth.
-    """
-    seconds = float(seconds)
-    if not math.isfinite(seconds) or seconds < 0.0:
-        raise ValueError(f"time must be finite and non-negative, got {seconds}")
-    num, den = seconds.as_integer_ratio()
-    return (2 * num * NS_PER_S + den) // (2 * den)
 
 
 def ns_to_sec(ns: int) -> float:

@@ -70,6 +70,7 @@ from orbit_msgs_py.names import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     LIDAR_FRAME,
+    NS_PER_S,
     ODOM_FRAME,
     REWARD_STATUS,
     REWARD_TERMS,
@@ -86,6 +87,7 @@ from orbit_msgs_py.names import (
     TOPIC_NAMES,
     TOPIC_TYPES,
     absolute_name,
+    sec_to_ns,
     step_stamp_ns,
 )
 
@@ -275,6 +277,7 @@ __all__ = [
     "IMAGE_WIDTH",
     "LATCHED_QOS",
     "LIDAR_FRAME",
+    "NS_PER_S",
     "ODOM_FRAME",
     "RELIABLE_QOS",
     "REWARD_STATUS",
@@ -301,6 +304,7 @@ __all__ = [
     "msg_class",
     "msg_type_name",
     "resolve_topics",
+    "sec_to_ns",
     "spec_for_topic",
     "step_stamp_ns",
 ]

@@ -9,6 +9,8 @@ message classes, and describes the time model and the step-join rule.
 
 from __future__ import annotations
 
+import math
+
 from orbit_msgs_py.frames import (
     BASE_FRAME,
     CAMERA_FRAME,
@@ -17,6 +19,7 @@ from orbit_msgs_py.frames import (
     ODOM_FRAME,
 )
 
+NS_PER_S = 1_000_000_000
 STEP_NS = 400_000_000
 """One control step T = 0.4 s of sim time, in nanoseconds: the ``dt`` of the default scene
 (``paper``). Nodes that load the scene use its ``dt``; this is only the default of the period
@@ -102,6 +105,19 @@ def absolute_name(name: str, namespace: str = "/") -> str:
     return f"{namespace.rstrip('/')}/{name}"
 
 
+def sec_to_ns(seconds: float) -> int:
+    """Float seconds to the nearest integer nanosecond, exactly (no float rounding in between).
+
+    The binary value of ``seconds`` is scaled with integer arithmetic, so ``sec_to_ns(k * 0.4)
+    == k * 400_000_000`` wherever the float product is within half a nanosecond of the truth.
+    """
+    seconds = float(seconds)
+    if not math.isfinite(seconds) or seconds < 0.0:
+        raise ValueError(f"time must be finite and non-negative, got {seconds}")
+    num, den = seconds.as_integer_ratio()
+    return (2 * num * NS_PER_S + den) // (2 * den)
+
+
 def step_stamp_ns(k: int, offset_ns: int = 0, step_ns: int = STEP_NS) -> int:
     """The exact stamp of step ``k``: ``offset_ns + k * step_ns`` (integer nanoseconds)."""
     if k < 0 or offset_ns < 0:
@@ -119,6 +135,7 @@ __all__ = [
     "IMAGE_HEIGHT",
     "IMAGE_WIDTH",
     "LIDAR_FRAME",
+    "NS_PER_S",
     "ODOM_FRAME",
     "REWARD_STATUS",
     "REWARD_TERMS",
@@ -135,5 +152,6 @@ __all__ = [
     "TOPIC_NAMES",
     "TOPIC_TYPES",
     "absolute_name",
+    "sec_to_ns",
     "step_stamp_ns",
 ]

@@ -23,12 +23,12 @@ from orbit_msgs_py.names import (
     IMAGE_HEIGHT,
     IMAGE_WIDTH,
     LIDAR_FRAME,
+    NS_PER_S,
     ODOM_FRAME,
     SCAN_BEAMS,
     SPHERES_NS,
 )
 
-NS_PER_S = 1_000_000_000
 INT32_MAX = 2**31 - 1
 QUATERNION_TOLERANCE = 1e-3
 LOG_TEXT_LIMIT = 200

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from orbit_msgs_py.names import STEP_INFO_ACTION, STEP_INFO_SHOT, step_stamp_ns
+from orbit_msgs_py.names import STEP_INFO_ACTION, STEP_INFO_SHOT, sec_to_ns, step_stamp_ns
 from orbit_policy.shot import ShotCommand
 from orbit_sim.env import OrbitEnv
 from orbit_sim.ground_truth import GroundTruth
@@ -98,15 +98,15 @@ def episode_line(record: dict[str, Any]) -> str:
 class EpisodeRunner:
     """The episodes of one sim run on ``env`` (see the module docstring)."""
 
-    def __init__(self, env: OrbitEnv, config: EpisodeConfig, step_ns: int) -> None:
-        """``step_ns``: the scene's ``dt`` in integer ns. SceneError when the scene cannot fly
-        ``config.shot``."""
+    def __init__(self, env: OrbitEnv, config: EpisodeConfig) -> None:
+        """SceneError when the scene cannot fly ``config.shot``."""
         if config.shot is not None:
             env.base_scene.with_shot(config.shot.radius, config.shot.altitude,
                                      config.shot.speed)
         self.env = env
         self.config = config
-        self.step_ns = step_ns
+        self.step_ns = sec_to_ns(env.scene.dt)
+        """The step period: the scene's ``dt`` in integer ns."""
         self.shot = config.shot
         """The commanded shot (None: the scene's); every new episode starts with it."""
         self.episode = -1

@@ -186,7 +186,7 @@ class SimNode(OrbitNode):
                                episodes=max_episodes, lockstep=self.mode == "lockstep")
         try:
             self.env = OrbitEnv(load_scene(scene))
-            self.runner = EpisodeRunner(self.env, config, codecs.sec_to_ns(self.env.scene.dt))
+            self.runner = EpisodeRunner(self.env, config)
         except (SceneError, FileNotFoundError) as exc:
             raise NodeStartError(f"scene {scene!r}: {exc}") from None
         dt = self.env.scene.dt

@@ -19,7 +19,7 @@ UP = np.array([0.0, 0.0, 2.0])
 def runner_for(episode_steps: int = 100, dt: float = 0.4, **config) -> EpisodeRunner:
     """A runner on the paper scene with ``episode_steps``-step episodes and step ``dt``."""
     scene = dataclasses.replace(load_scene("paper"), max_steps=episode_steps, dt=dt)
-    return EpisodeRunner(OrbitEnv(scene), EpisodeConfig(**config), round(dt * 1e9))
+    return EpisodeRunner(OrbitEnv(scene), EpisodeConfig(**config))
 
 
 def test_lockstep_takes_one_action_per_published_step_and_flies_like_the_env() -> None:
@@ -68,6 +68,7 @@ def test_stamps_advance_by_the_scenes_dt_and_never_repeat_across_episodes() -> N
     stamps = [runner.start().step.ns]
     stamps += [runner.advance(FORWARD).step.ns for _ in range(7)]
     step = 250_000_000
+    assert runner.step_ns == step
     assert stamps == [k * step for k in range(8)]  # episode 1 starts one step after 0 ended
     assert [e["first_stamp_ns"] for e in runner.episodes] == [0, 4 * step]
     assert runner.episode == 1 and runner.offset_ns == 4 * step
@@ -154,4 +155,4 @@ def test_a_changed_shot_starts_a_new_shot_and_holds_for_the_next_episodes() -> N
 def test_an_initial_shot_the_scene_cannot_fly_is_refused() -> None:
     env = OrbitEnv(load_scene("paper"))
     with pytest.raises(SceneError):
-        EpisodeRunner(env, EpisodeConfig(shot=ShotCommand(1.0, 5.0, 50.0)), 400_000_000)
+        EpisodeRunner(env, EpisodeConfig(shot=ShotCommand(1.0, 5.0, 50.0)))
