@@ -97,10 +97,11 @@ def bag_file(path: str | os.PathLike) -> Path:
     return mcaps[0]
 
 
-# --- reader -----------------------------------------------------------------------------------
+# --- low-level record scan (for truncated files) ----------------------------------------------
 
 
 def check_magic(path: Path) -> None:
+    """BagError unless ``path`` is a file that starts with the MCAP magic."""
     if not path.is_file():
         raise BagError(f"no such bag file: {path}")
     try:

@@ -401,7 +401,7 @@ class SimNode(OrbitNode):
             "bad_cmds": self.bad_cmds,
         }))
 
-    # --- steps -------------------------------------------------------------------------------
+    # --- steps --------------------------------------------------------------------------------
 
     def take(self, advance: Advance, t0: float | None = None) -> None:
         """Publish what the runner produced, log an ended episode, and end the node when the
