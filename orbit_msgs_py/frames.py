@@ -45,6 +45,12 @@ def frame_prefix(namespace: str) -> str:
     return f"{name}/" if name else ""
 
 
+def is_frame_prefix(prefix: str) -> bool:
+    """Whether consumers take frames under ``prefix``: empty, or ending in ``/`` with no leading
+    ``/`` (tf2 frame ids have none) and no empty part."""
+    return not prefix or (prefix.endswith("/") and all(prefix[:-1].split("/")))
+
+
 def frame_matches(frame_id: str, expected: str) -> bool:
     """Whether ``frame_id`` is ``expected`` or ``expected`` under a prefix that ends in ``/``
     (``drone1/base_link`` is a ``base_link``; ``laser_base_link`` is not)."""

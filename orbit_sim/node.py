@@ -81,7 +81,13 @@ from std_srvs.srv import Trigger
 from orbit_mpc.frames import world_to_base
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import TOPICS
-from orbit_msgs_py.frames import PinholeCamera, frame_prefix, odom_transform, static_transforms
+from orbit_msgs_py.frames import (
+    PinholeCamera,
+    frame_prefix,
+    is_frame_prefix,
+    odom_transform,
+    static_transforms,
+)
 from orbit_msgs_py.names import BASE_FRAME, CAMERA_OPTICAL_FRAME, LIDAR_FRAME, ODOM_FRAME
 from orbit_msgs_py.runtime import (
     ACK_TIMEOUT_S,
@@ -180,6 +186,9 @@ class SimNode(OrbitNode):
                                        "plus /: drone1/base_link)")
         if self.mode not in MODES:
             raise NodeStartError(f"parameter mode: {self.mode!r} is not one of {MODES}")
+        if not is_frame_prefix(self.frame_prefix):
+            raise NodeStartError(f"parameter frame_prefix: {self.frame_prefix!r} must be '' or "
+                                 "end in '/', without a leading '/' (e.g. drone1/)")
         if self.wait_subs < 0 or self.wait_timeout_s < 0:
             raise NodeStartError("parameters wait_for_subscribers and wait_timeout must be >= 0")
         config = EpisodeConfig(seed=self.seed, start=start, shot=shot, max_steps=max_steps,

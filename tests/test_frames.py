@@ -19,6 +19,7 @@ from orbit_msgs_py.frames import (
     Transform,
     frame_matches,
     frame_prefix,
+    is_frame_prefix,
     odom_transform,
     quaternion_matrix,
     static_transforms,
@@ -75,6 +76,8 @@ def test_frame_prefix_follows_the_namespace_as_robot_state_publishers():
     assert (t.parent, t.child) == ("drone1/odom", "drone1/base_link")
     assert frame_matches("odom", "odom") and frame_matches("fleet/drone_2/odom", "odom")
     assert not any(frame_matches(f, "odom") for f in ("drone1_odom", "odom2", "drone1/map"))
+    assert all(map(is_frame_prefix, ("", "drone1/", "fleet/drone_2/")))
+    assert not any(map(is_frame_prefix, ("drone1", "/drone1/", "a//", "/")))
 
 
 def test_intrinsics_follow_the_scene_fov():

@@ -291,3 +291,9 @@ def test_two_namespaced_teacher_graphs_share_a_domain_without_cross_talk(
     for ts in mounts.values():
         v = ts.transform.translation
         assert (v.x, v.y, v.z) == (0.0, 0.0, 0.0)
+
+
+def test_the_sim_refuses_a_frame_prefix_its_consumers_would_not_take(procs) -> None:
+    proc = procs.node("orbit_sim.node", "-p", "frame_prefix:=drone1")
+    code, out = procs.wait(proc, START_TIMEOUT)
+    assert code == 2 and "parameter frame_prefix: 'drone1' must be '' or end in '/'" in out, out
