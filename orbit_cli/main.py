@@ -170,6 +170,8 @@ def train_flags(args: argparse.Namespace) -> dict[str, dict[str, object]]:
     inputs = train_inputs(args)
     if inputs is not None:
         flags["policy"]["inputs"] = inputs
+    if args.random_appearance:
+        flags["train"]["generator"] = {"appearance": True}
     return flags
 
 

@@ -85,6 +85,7 @@ class GeneratorConfig:
     def __post_init__(self) -> None:
         for name in ("box_half_xy", "box_half_z", "radius", "speed", "start_distance", "starts",
                      "jitter"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))  # a list from JSON
             low, high = getattr(self, name)
             if not 0 <= low <= high:
                 raise ValueError(f"{name} must be a range 0 <= low <= high, got {(low, high)}")

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
+
+from orbit_sim.generator import GeneratorConfig
 
 _Config = TypeVar("_Config")
 SCENE_MODES = ("fixed", "random")
@@ -208,10 +210,10 @@ class TrainConfig:
     """``fixed``: every episode in ``scene``; ``random``: a new scene per episode from
     :func:`orbit_sim.generator.generate_scene` (its own shot and jitter, the paper's reward:
     ``sigma_smooth`` and ``jitter`` apply to ``scene`` only, where the evaluation stays)."""
-    random_appearance: bool = False
-    """With ``scenes='random'``: draw each generated scene's appearance too (subject body and
-    colours, boxes, ground, light, camera effects: :func:`orbit_sim.appearance.random_appearance`),
-    with the operator-initialised appearance tracker for the camera yaw."""
+    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
+    """With ``scenes='random'``: the scene distribution (boxes, starts, shots, and with
+    ``appearance`` the look); a ``--config`` file sets any field (``train: {generator:
+    {start_clearance: 0.5}}``), ``--random-appearance`` sets ``appearance``."""
     radius: float | None = None
     """Override of the scene's signed orbit radius (m, PX4: > 0 clockwise)."""
     altitude: float | None = None
@@ -228,8 +230,10 @@ class TrainConfig:
         if self.scenes == "random" and any(v is not None for v in shot):
             raise ValueError("scenes='random' draws each episode's shot: drop the shot "
                              "overrides (radius, altitude, speed, direction)")
-        if self.random_appearance and self.scenes != "random":
-            raise ValueError("random_appearance draws generated scenes' looks: it needs "
+        if isinstance(self.generator, dict):  # from JSON / YAML
+            object.__setattr__(self, "generator", _from_dict(GeneratorConfig, self.generator))
+        if self.scenes != "random" and self.generator != GeneratorConfig():
+            raise ValueError("generator settings shape the generated scenes: they need "
                              "scenes='random'")
         integer("episodes", self.episodes, 0)  # 0: only what --from-bag pre-fills
         for name in ("eval_every", "checkpoint_every", "torch_threads"):
@@ -282,8 +286,14 @@ def build_configs(file_values: dict[str, dict[str, Any]], flags: dict[str, dict[
                   ) -> dict[str, Any]:
     """Section -> config: each dataclass from its defaults, then the ``--config`` file's
     values, then the command-line ``flags`` (both section -> field -> value)."""
-    return {section: cls.from_dict({**file_values.get(section, {}), **flags.get(section, {})})
-            for section, cls in config_sections().items()}
+    def merged(section: str) -> dict[str, Any]:
+        out = dict(file_values.get(section, {}))
+        for name, value in flags.get(section, {}).items():  # a nested config merges per field
+            both = isinstance(value, dict) and isinstance(out.get(name), dict)
+            out[name] = {**out[name], **value} if both else value
+        return out
+
+    return {section: cls.from_dict(merged(section)) for section, cls in config_sections().items()}
 
 
 @dataclass(frozen=True)

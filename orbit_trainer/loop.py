@@ -46,7 +46,7 @@ from orbit_policy.checkpoint import (
 from orbit_policy.config import PolicyConfig
 from orbit_policy.observation import Observation
 from orbit_sim.env import OrbitEnv
-from orbit_sim.generator import GeneratorConfig, SceneSampler
+from orbit_sim.generator import SceneSampler
 from orbit_sim.rewards import TERMS
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import SceneConfig, load_scene
@@ -119,7 +119,9 @@ def config_changes(theirs: dict[str, Any], mine: dict[str, Any]) -> list[str]:
         for name, value in values.items():
             old = theirs.get(section, {}).get(name)
             key = f"{section}.{name}"
-            if old != value and key not in RESUME_MAY_CHANGE:
+            if isinstance(value, dict) and isinstance(old, dict):  # a nested config
+                changes += config_changes({key: old}, {key: value})
+            elif old != value and key not in RESUME_MAY_CHANGE:
                 changes.append(f"{key} {json.dumps(old)} -> {json.dumps(value)}")
     return changes
 
@@ -292,7 +294,7 @@ class Trainer:
         self.out = Path(cfg.out)
         self.scene = run_scene(cfg)
         if cfg.scenes == "random":
-            gen = GeneratorConfig(appearance=cfg.random_appearance)
+            gen = cfg.generator
             self.env = OrbitEnv(self.scene, scene_sampler=SceneSampler(gen))
             self.teacher = MPCTeacher.for_scene(self.scene, n_spheres=gen.max_boxes + 1)
         else:

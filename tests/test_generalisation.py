@@ -84,10 +84,31 @@ def test_shot_arguments_of_eval_and_train():
         TrainConfig(scenes="everywhere")
     with pytest.raises(ValueError, match="draws each episode's shot"):
         TrainConfig(scenes="random", radius=5.0)
-    with pytest.raises(ValueError, match="needs scenes='random'"):
-        TrainConfig(random_appearance=True)
+    with pytest.raises(ValueError, match="need scenes='random'"):
+        TrainConfig(generator=GeneratorConfig(appearance=True))
+
+
+def test_the_scene_distribution_is_part_of_the_run_config():
+    """--config sets generator fields, --random-appearance merges into them, config.json
+    round-trips them, and a resume with another distribution names the field."""
+    from orbit_cli.main import train_flags
+    from orbit_trainer.config import build_configs
+    from orbit_trainer.loop import config_changes, run_config
+
     args = build_parser().parse_args(["train", "--scenes", "random", "--random-appearance"])
-    assert args.random_appearance is True
+    file_values = {"train": {"generator": {"start_clearance": 0.5, "radius": [5.0, 8.0]}}}
+    c = build_configs(file_values, train_flags(args))
+    gen = c["train"].generator
+    assert (gen.start_clearance, gen.radius, gen.appearance) == (0.5, (5.0, 8.0), True)
+    saved = json.loads(json.dumps(run_config(c["train"], c["ddpg"], c["policy"])))
+    assert TrainConfig.from_dict(saved["train"]) == c["train"]
+    mine = run_config(c["train"], c["ddpg"], c["policy"])
+    plain = run_config(TrainConfig(scenes="random"), c["ddpg"], c["policy"])
+    assert config_changes(plain, mine) == [
+        "train.generator.radius [4.0, 10.0] -> [5.0, 8.0]",
+        "train.generator.start_clearance 1.5 -> 0.5", "train.generator.appearance false -> true"]
+    with pytest.raises(ValueError, match="unknown GeneratorConfig fields"):
+        build_configs({"train": {"scenes": "random", "generator": {"box_count": 3}}}, {})
 
 
 def test_an_impossible_shot_on_the_command_line_is_a_clear_error(capsys):
