@@ -8,8 +8,8 @@ import numpy as np
 
 from orbit_mpc.bench import bench_mpc
 from orbit_mpc.teacher import teacher_config
-from orbit_sim.reference import OrbitReference
 from orbit_sim.scene import load_scene
+from orbit_sim.shots.orbit import OrbitReference
 
 
 def bench_mpc_scene(scene_name: str = "paper", steps: int = 300) -> dict[str, Any]:

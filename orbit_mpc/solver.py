@@ -85,7 +85,8 @@ class OrbitMPC:
 
     Decision vector in fatrop stage order: w = [x_0, a_0, x_1, a_1, ..., x_N] with the
     augmented state x_k = [q_k, a_{k-1}]; x_0 is pinned to (q, a_prev) by an equality.
-    The NLP is built once; q, a_prev, the reference and the spheres are parameters.
+    The NLP is built once; q, a_prev, the reference, the spheres and their velocities are
+    parameters.
     ``stats`` counts solve() calls, fallback results, solver failures (bad status or
     exception), inputs rejected without a solve (non-finite, outside the arena box, see
     :meth:`input_error`) and solves abandoned after ``cfg.max_solve_s`` or on
@@ -100,6 +101,8 @@ class OrbitMPC:
         self._n = cfg.horizon
         self._m = cfg.n_spheres
         self._spheres = np.tile(np.asarray(DUMMY_SPHERE, dtype=float), (self._m, 1))
+        self._velocities = np.zeros((self._m, NQ))
+        """Sphere velocities (m/s): sphere i is at its centre + k T v_i at stage k."""
         self._n_set = 0
         """Spheres given to :meth:`set_spheres` (the rest of ``_spheres`` is padding)."""
         self.stats: dict[str, int] = {"solves": 0, "fallbacks": 0, "failures": 0,
@@ -129,6 +132,7 @@ class OrbitMPC:
         q0, a_prev = ca.SX.sym("q0", NQ), ca.SX.sym("a_prev", NQ)
         q_ref = ca.SX.sym("q_ref", NQ, n)
         sph = ca.SX.sym("spheres", 4, self._m)
+        sph_v = ca.SX.sym("sphere_velocities", NQ, self._m)
 
         g: list[ca.SX] = []
         equality: list[bool] = []
@@ -144,7 +148,7 @@ class OrbitMPC:
         def add_spheres(q: ca.SX, k: int) -> None:
             d = ca.vertcat(
                 *(
-                    ca.sumsqr(q - sph[:3, i]) - sph[3, i] ** 2  # eq. 4
+                    ca.sumsqr(q - sph[:3, i] - k * cfg.dt * sph_v[:, i]) - sph[3, i] ** 2  # eq. 4
                     for i in range(self._m)
                 )
             )
@@ -182,7 +186,7 @@ class OrbitMPC:
         w.append(xs[n])
         nlp = {
             "x": ca.vertcat(*w),
-            "p": ca.vertcat(q0, a_prev, ca.vec(q_ref), ca.vec(sph)),
+            "p": ca.vertcat(q0, a_prev, ca.vec(q_ref), ca.vec(sph), ca.vec(sph_v)),
             "f": cost,
             "g": ca.vertcat(*g),
         }
@@ -219,17 +223,24 @@ class OrbitMPC:
         return np.array([pos.get((kind, k + 1, i), j) for j, (kind, k, i) in enumerate(tags)])
 
     # ------------------------------------------------------------------ API
-    def set_spheres(self, spheres: np.ndarray) -> None:
-        """Set obstacle spheres (M, 4) rows (x, y, z, r), M <= cfg.n_spheres (eq. 4)."""
+    def set_spheres(self, spheres: np.ndarray, velocities: np.ndarray | None = None) -> None:
+        """Set obstacle spheres (M, 4) rows (x, y, z, r), M <= cfg.n_spheres (eq. 4), and
+        optionally their velocities (M, 3), m/s (None: still): over the horizon each moves at
+        constant velocity, sphere i at stage k centred at c_i + k T v_i (a moving subject)."""
         s = np.asarray(spheres, dtype=float).reshape(-1, 4)
         if s.shape[0] > self._m:
             raise ValueError(f"got {s.shape[0]} spheres but cfg.n_spheres is {self._m}")
         if not np.all(np.isfinite(s)) or np.any(s[:, 3] < 0.0):
             raise ValueError("spheres must be finite with radius >= 0")
+        v = np.zeros((s.shape[0], NQ)) if velocities is None else np.asarray(velocities, float)
+        if v.shape != (s.shape[0], NQ) or not np.all(np.isfinite(v)):
+            raise ValueError(f"sphere velocities must be finite, shape {(s.shape[0], NQ)}")
         padded = np.tile(np.asarray(DUMMY_SPHERE, dtype=float), (self._m, 1))
         padded[: s.shape[0]] = s
         padded[: s.shape[0], 3] += self.cfg.sphere_margin
         self._spheres = padded
+        self._velocities = np.zeros((self._m, NQ))
+        self._velocities[: s.shape[0]] = v
         self._n_set = s.shape[0]
 
     def reset(self) -> None:
@@ -251,7 +262,8 @@ class OrbitMPC:
         if self._abandoned is not None and self._abandoned.is_alive():
             self.stats["rejected"] += 1
             return self._fallback("an abandoned solve is still running", t0)
-        p = np.concatenate([q, a_prev, q_ref.ravel(), self._spheres.ravel()])
+        p = np.concatenate([q, a_prev, q_ref.ravel(), self._spheres.ravel(),
+                            self._velocities.ravel()])
         try:
             args = [self._initial_guess(q, a_prev), p]
             if self._warm_duals:

@@ -63,9 +63,10 @@ class MPCTeacher:
     def solve(self, gt: GroundTruth) -> MPCResult:
         """Solve for the state of one step (``info["ground_truth"]`` of OrbitEnv)."""
         spheres = np.asarray(gt.spheres, float)
-        key = spheres.tobytes()
+        velocity = None if gt.sphere_velocity is None else np.asarray(gt.sphere_velocity, float)
+        key = spheres.tobytes() + (b"" if velocity is None else velocity.tobytes())
         if key != self._spheres_key:
-            self.mpc.set_spheres(spheres)
+            self.mpc.set_spheres(spheres, velocity)
             self._spheres_key = key
         self.last = self.mpc.solve(np.asarray(gt.q, float), np.asarray(gt.a_prev, float),
                                    np.asarray(gt.q_ref, float)[: self.cfg.horizon])

@@ -26,7 +26,15 @@ def orbit_omega(radius: float, speed: float, accel_max: float) -> float:
 
 
 SHOT_TYPES = ("orbit",)
-"""Shot types the command can name (more join with their reference modules)."""
+"""The built-in shot types of the command before any is registered (see :data:`SHOT_PARAMS`)."""
+SHOT_PARAMS: dict[str, dict[str, float]] = {"orbit": {}}
+"""Shot type -> its parameters beyond radius, altitude and speed, with their defaults: the
+types a command may name. :func:`orbit_sim.shots.register` adds one with its module."""
+
+
+def register_shot_type(name: str, params: dict[str, float]) -> None:
+    """Let commands name shot type ``name`` with these extra parameters (and defaults)."""
+    SHOT_PARAMS[name] = dict(params)
 
 
 @dataclass(frozen=True)
@@ -36,6 +44,11 @@ class ShotCommand:
     Onboard input: the policy may take it (``PolicyConfig.inputs``), and the sim and the
     teacher fly the reference it defines. Checked here for what needs no scene (finite, signs);
     the scene checks the rest (v^2 / |r| <= accel_max, altitude inside the band).
+
+    Like a MAVLink command, the three numbers mean what the shot type says (its module in
+    :mod:`orbit_sim.shots`): for the Orbit the signed radius, the altitude and the tangential
+    speed. ``params`` holds the type's further named parameters that differ from their
+    defaults; an Orbit has none, so an Orbit command is exactly today's.
     """
 
     radius: float
@@ -45,22 +58,38 @@ class ShotCommand:
     speed: float
     """Requested tangential speed (m/s)."""
     shot: str = "orbit"
-    """The shot type, one of :data:`SHOT_TYPES`."""
+    """The shot type, a key of :data:`SHOT_PARAMS`."""
+    params: tuple[tuple[str, float], ...] = ()
+    """The type's further parameters (name, value), sorted by name; a value equal to its
+    default is dropped, so one command has one form."""
 
     def __post_init__(self) -> None:
-        if self.shot not in SHOT_TYPES:
-            raise ValueError(f"shot: must be one of {SHOT_TYPES}, got {self.shot!r}")
-        for name in ("radius", "altitude", "speed"):
-            value = getattr(self, name)
+        if self.shot not in SHOT_PARAMS:
+            raise ValueError(f"shot: must be one of {tuple(SHOT_PARAMS)}, got "
+                             f"{str(self.shot)[:40]!r}")
+        defaults = SHOT_PARAMS[self.shot]
+        given = dict(self.params)
+        unknown = sorted(set(given) - set(defaults))
+        if unknown or len(given) != len(self.params):
+            raise ValueError(f"params: {self.shot} takes {sorted(defaults)} once each, got "
+                             f"{str([k for k, _ in self.params])[:80]}")
+        numbers = [(n, getattr(self, n)) for n in ("radius", "altitude", "speed")]
+        for name, value in numbers + list(given.items()):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{name}: must be a number, got {value!r}")
+                raise ValueError(f"{name}: must be a number, got {str(value)[:40]!r}")
             if not math.isfinite(value):
                 raise ValueError(f"{name}: must be finite, got {value!r}")
+        object.__setattr__(self, "params", tuple(sorted(
+            (k, float(v)) for k, v in given.items() if float(v) != defaults[k])))
         if self.radius == 0.0:
             raise ValueError("radius: must be non-zero (its sign is the direction)")
         if self.altitude <= 0.0 or self.speed <= 0.0:
             raise ValueError(f"altitude and speed must be > 0, got {self.altitude}, "
                              f"{self.speed}")
+
+    def param(self, name: str) -> float:
+        """The value of the type's further parameter ``name`` (its default if not given)."""
+        return dict(self.params).get(name, SHOT_PARAMS[self.shot][name])
 
     def vector(self) -> tuple[float, float, float]:
         """``obs["shot"]``: signed radius, altitude, speed."""

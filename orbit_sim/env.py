@@ -24,6 +24,7 @@ where the UAV is: the reference restarts at its bearing, the shot clock and the 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable
@@ -38,9 +39,11 @@ from orbit_policy.shot import ShotCommand, ShotProgress
 from orbit_sim.calibrate import calibrated
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
-from orbit_sim.reference import OrbitReference
 from orbit_sim.rewards import reward_terms
 from orbit_sim.scene import SceneConfig, SceneError, load_scene
+from orbit_sim.shots import ShotReference, get_shot
+from orbit_sim.shots.orbit import OrbitReference
+from orbit_sim.subject import SubjectMotion, SubjectState
 from orbit_sim.tracker import make_tracker
 from orbit_sim.world import World
 
@@ -63,7 +66,7 @@ def observation_space(image_size: int) -> gym.spaces.Dict:
 def shot_of(scene: SceneConfig) -> ShotCommand:
     """The shot a scene's ``[orbit]`` table commands."""
     o = scene.orbit
-    return ShotCommand(float(o.radius), float(o.altitude), float(o.speed))
+    return ShotCommand(float(o.radius), float(o.altitude), float(o.speed), o.shot, o.params)
 
 
 class OrbitEnv(gym.Env):
@@ -91,7 +94,7 @@ class OrbitEnv(gym.Env):
         self.world = World(self.scene)
         self.tracker = make_tracker(self.scene.camera, self.scene.dt)
         self._use_scene(self.scene)
-        self.reference: OrbitReference | None = None
+        self.reference: ShotReference | None = None
         self.progress: ShotProgress | None = None
         """The onboard shot-lag estimate of the current shot."""
         self.q = np.zeros(3)
@@ -123,6 +126,8 @@ class OrbitEnv(gym.Env):
         self.obstacles = Obstacles.from_scene(self.scene)
         self._spheres = self.scene.spheres()
         self._target = self.scene.target.center3
+        self.subject = SubjectMotion(self.scene)
+        """The subject's motion (still unless the scene gives it a ``[subject.path]``)."""
 
     @property
     def t(self) -> float:
@@ -144,10 +149,13 @@ class OrbitEnv(gym.Env):
         (:meth:`SceneConfig.with_shot`, SceneError naming the field), the reference restarted at
         the UAV's bearing, the shot clock and the shot lag reset."""
         if shot is not None:
-            self.scene = self.scene.with_shot(shot.radius, shot.altitude, shot.speed)
-        s = self.scene
-        self.reference = OrbitReference.from_spec(s.orbit, s.orbit_center, self.q)
-        self.progress = ShotProgress(self.reference.omega)
+            self.scene = self.scene.with_shot(shot.radius, shot.altitude, shot.speed,
+                                              shot=shot.shot, params=shot.params)
+        cmd = self.shot
+        self.shot_type = get_shot(cmd.shot)
+        self.reference = self.shot_type.reference(cmd, self.scene, self.q, self.subject.state)
+        omega = self.reference.omega if isinstance(self.reference, OrbitReference) else 0.0
+        self.progress = ShotProgress(omega)
         self.progress.reset(self.yaw)
         self.shot_step = self.steps
         self.shots += 1
@@ -199,6 +207,8 @@ class OrbitEnv(gym.Env):
             self.obstacles = Obstacles.from_scene(s, self._offsets)
             self._spheres = s.spheres()
             self._spheres[: len(s.boxes), :2] += self._offsets
+        if self.subject.moving:
+            self._move_subject(self.subject.reset())
         self.q = self._start_position(options)
         self._distance = float(self.obstacles.distance(self.q[None])[0])
         if self._distance <= s.uav_radius:
@@ -244,6 +254,9 @@ class OrbitEnv(gym.Env):
         self.yaw, _ = self.tracker.update(self.yaw, self._obs)
         self.progress.update(self.yaw)
         self.q = q_new
+        if self.subject.moving:
+            self._move_subject(self.subject.advance(s.dt))
+            self._distance = float(self.obstacles.distance(self.q[None])[0])
         self.steps += 1
         a_prev, self.a_prev = self.a_prev, a_world
         obs, info = self._observe(a_prev, a_world, clamped)
@@ -257,6 +270,14 @@ class OrbitEnv(gym.Env):
         truncated = not terminated and self.steps >= s.max_steps
         return obs, float(reward), terminated, truncated, info
 
+    def _move_subject(self, state: SubjectState) -> None:
+        """Put the subject (body, collision cylinder, teacher's sphere) at ``state``."""
+        xy = state.position
+        self._target = np.array([*xy, self.scene.target.height / 2])
+        self._spheres[-1, :2] = xy
+        self.obstacles = dataclasses.replace(self.obstacles, target_xy=np.array(xy, float))
+        self.world.move_target(xy)
+
     def _observe(self, a_prev: np.ndarray, a: np.ndarray, clamped: bool,
                  ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         s = self.scene
@@ -266,10 +287,11 @@ class OrbitEnv(gym.Env):
         d_target = math.dist(self.q, self._target)
         s_measured = self.world.target_area(seg)
         s_actual = s.calibration.area(d_target)
-        q_ref = self.reference.position(self.shot_t + s.dt * np.arange(REFERENCE_HORIZON + 1))
+        subject = self.subject.state
+        q_ref = self.reference.samples(self.shot_t, subject, s.dt, REFERENCE_HORIZON + 1)
         q_d = q_ref[0]
         terms = reward_terms(s.reward, self.q, q_d, float(scan.min()), s.lidar.range_max,
-                             s_actual, s_measured, a_prev, a)
+                             s_actual, s_measured, a_prev, a, self.shot_type.tracking_reward)
         lag = self.progress.lag(self.shot_t)
         obs = {"image": rgb, "shot": np.array(self.shot.vector(), np.float32),
                "shot_lag": np.array([lag], np.float32),
@@ -278,7 +300,8 @@ class OrbitEnv(gym.Env):
             "ground_truth": GroundTruth(
                 q=self.q.copy(), yaw=self.yaw, a_prev=a.copy(), spheres=self._spheres.copy(),
                 q_ref=q_ref[1:], t=self.shot_t, step=self.steps, target=self._target.copy(),
-                q_d=q_d),
+                q_d=q_d, target_velocity=np.array([*subject.velocity, 0.0]),
+                sphere_velocity=self._sphere_velocity(subject)),
             "terms": terms.as_dict(),
             "reward_total": terms.total(s.reward),
             "reward_no_smooth": terms.total(s.reward, with_smoothness=False),
@@ -286,8 +309,9 @@ class OrbitEnv(gym.Env):
             "s_actual": s_actual,
             "visible": s_measured >= 0.9 * s_actual,
             "clearance": self._distance - s.uav_radius,
-            "radial_error": self.reference.radial_error(self.q),
-            "altitude_error": float(self.q[2] - self.reference.altitude),
+            "radial_error": self.reference.distance_error(self.q, self.shot_t, subject),
+            "altitude_error": float(self.q[2] - q_d[2]),
+            "tracking_error": float(np.linalg.norm(self.q - q_d)),
             "shot_lag": lag,
             "shot_count": self.shots,
             "scan": scan,
@@ -296,6 +320,12 @@ class OrbitEnv(gym.Env):
             "out_of_arena": False,
         }
         return obs, info
+
+    def _sphere_velocity(self, subject: SubjectState) -> np.ndarray:
+        """Velocity of each teacher sphere (N, 3): the subject's last, the boxes still."""
+        v = np.zeros((len(self._spheres), 3))
+        v[-1, :2] = subject.velocity
+        return v
 
     def render(self) -> np.ndarray | None:
         """The current camera image (render_mode ``rgb_array``)."""

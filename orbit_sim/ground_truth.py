@@ -33,6 +33,11 @@ class GroundTruth:
     """The subject's centre (3,), m (None where the source does not know it)."""
     q_d: np.ndarray | None = None
     """The reference position at this step (3,), m."""
+    target_velocity: np.ndarray | None = None
+    """The subject's velocity (3,), m/s (None where the source does not know it)."""
+    sphere_velocity: np.ndarray | None = None
+    """Velocity of each of ``spheres`` (N, 3), m/s, the teacher predicts them with over its
+    horizon; None: all still."""
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GroundTruth):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,12 +68,16 @@ class RewardTerms:
         return {name: getattr(self, name) for name in TERMS}
 
 
+Tracking = Callable[[np.ndarray, np.ndarray, RewardConfig], float]
+"""A shot's tracking term r_d(q, q_d, cfg) (:meth:`orbit_sim.shots.Shot.tracking_reward`)."""
+
+
 def reward_terms(cfg: RewardConfig, q: np.ndarray, q_d: np.ndarray, d_lidar_min: float,
                  d_max: float, s_actual: float, s_measured: float, a_prev: np.ndarray,
-                 a: np.ndarray) -> RewardTerms:
-    """All five terms for one step."""
+                 a: np.ndarray, tracking: Tracking | None = None) -> RewardTerms:
+    """All five terms for one step; the first is ``tracking`` (the shot's; default eq. 9)."""
     return RewardTerms(
-        orbit=orbit_reward(q, q_d, cfg.e_th),
+        orbit=orbit_reward(q, q_d, cfg.e_th) if tracking is None else tracking(q, q_d, cfg),
         altitude=altitude_reward(float(q[2]), cfg.z_min, cfg.z_max),
         obstacle=obstacle_reward(d_lidar_min, d_max, cfg.obs_alpha),
         occlusion=occlusion_reward(s_actual, s_measured, cfg.occ_beta),

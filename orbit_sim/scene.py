@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -75,6 +76,43 @@ class Target:
         return np.array([*self.position, self.height / 2])
 
 
+SUBJECT_PATH_KINDS = ("waypoints", "walk")
+"""How a subject moves: along waypoints at a speed, or a seeded random walk."""
+
+
+@dataclass(frozen=True)
+class SubjectPath:
+    """How the subject moves (table ``[subject.path]``), kinematically, one step per control
+    period (:mod:`orbit_sim.subject`). It starts at ``target.position``."""
+
+    kind: str = "waypoints"
+    """``waypoints`` (the polyline from ``target.position`` through ``waypoints``) or ``walk``
+    (a random walk drawn from ``seed``)."""
+    waypoints: tuple[tuple[float, float], ...] = ()
+    """x, y (m) visited in order after ``target.position`` (kind ``waypoints``)."""
+    speed: float = 1.5
+    """Walking speed along the path (m/s)."""
+    loop: bool = False
+    """Waypoints: back to ``target.position`` and round again; else stop at the last one."""
+    seed: int = 0
+    """Seed of the random walk (the same walk in every episode)."""
+    heading_deg: float = 0.0
+    """Initial heading of the random walk (deg, from +x)."""
+    turn_rate_max: float = 0.5
+    """Largest turn rate of the random walk (rad/s), also when it turns away from a box."""
+    margin: float = 1.0
+    """Clearance kept between the subject's cylinder and the boxes and arena edges (m): the
+    waypoint path is checked at load, the walk turns away before it would come closer."""
+
+
+@dataclass(frozen=True)
+class SubjectConfig:
+    """The subject's motion (table ``[subject]``)."""
+
+    path: SubjectPath | None = None
+    """Its path (table ``[subject.path]``); None: the subject stands still."""
+
+
 @dataclass(frozen=True)
 class OrbitSpec:
     """The Orbit shot, with PX4 Orbit semantics (signed radius: positive is clockwise)."""
@@ -89,6 +127,11 @@ class OrbitSpec:
     """Centripetal acceleration limit (m/s^2)."""
     center: tuple[float, float] | None = None
     """Orbit centre x, y (m); None means the target's position."""
+    shot: str = "orbit"
+    """The shot type (:mod:`orbit_sim.shots`); radius, altitude and speed mean what its module
+    says (for the Orbit, the fields above)."""
+    params: tuple[tuple[str, float], ...] = ()
+    """The shot type's further parameters, as [name, value] pairs."""
 
 
 @dataclass(frozen=True)
@@ -215,6 +258,8 @@ class SceneConfig:
     """p(d): from <name>.calibration.json when present, else found by calibration_key()."""
     appearance: AppearanceConfig | None = None
     """How the scene looks (table ``[appearance]``); None: the paper's look, as rendered always."""
+    subject: SubjectConfig = field(default_factory=SubjectConfig)
+    """How the subject moves (still by default)."""
 
     @property
     def orbit_center(self) -> np.ndarray:
@@ -243,9 +288,12 @@ class SceneConfig:
         return dataclasses.asdict(self)
 
     def with_shot(self, radius: float | None = None, altitude: float | None = None,
-                  speed: float | None = None, direction: str | None = None) -> SceneConfig:
+                  speed: float | None = None, direction: str | None = None,
+                  shot: str | None = None, params: tuple[tuple[str, float], ...] | None = None,
+                  ) -> SceneConfig:
         """This scene flying another shot: the ``[orbit]`` table is the default, each given
-        field overrides it; the result is validated (:class:`SceneError` names the field).
+        field overrides it (``shot``, the type, and its ``params`` too); the result is
+        validated (:class:`SceneError` names the field).
 
         ``radius`` is signed as in PX4 (> 0 clockwise); ``direction`` (``cw`` or ``ccw``), when
         given, sets the sign of the (given or default) radius instead.
@@ -259,7 +307,8 @@ class SceneConfig:
             r = abs(r) if direction == "cw" else -abs(r)
         shot = dataclasses.replace(
             o, radius=r, altitude=o.altitude if altitude is None else float(altitude),
-            speed=o.speed if speed is None else float(speed))
+            speed=o.speed if speed is None else float(speed),
+            shot=o.shot if shot is None else shot, params=o.params if params is None else params)
         scene = dataclasses.replace(self, orbit=shot)
         validate(scene)
         return scene
@@ -445,7 +494,12 @@ def _check_appearance(a: AppearanceConfig) -> None:
 def validate(scene: SceneConfig) -> None:
     """Reject scenes that describe an impossible shot; every error names the field."""
     _check_fields(scene)
+    _check_subject(scene)
     o = scene.orbit
+    if o.shot != "orbit":
+        _check_shot(scene)
+        _check_episode(scene)
+        return
     if o.radius == 0:
         raise SceneError("orbit.radius: must be non-zero (its sign is the direction)")
     if o.speed <= 0:
@@ -460,6 +514,35 @@ def validate(scene: SceneConfig) -> None:
     r = scene.reward
     if not r.z_min < o.altitude < r.z_max:
         raise SceneError("orbit.altitude: must lie inside the band (reward.z_min, reward.z_max)")
+    if o.params:
+        raise SceneError(f"orbit.params: the Orbit takes none, got {_show(o.params)}")
+    _check_episode(scene)
+    if np.linalg.norm(np.array(scene.starts[0]) - scene.orbit_center) < abs(o.radius) * 0.5:
+        raise SceneError("starts: the start circle is too close to the target")
+    if scene.subject.path is not None:
+        _check_shot(scene)
+
+
+def _check_shot(scene: SceneConfig) -> None:
+    """The checks of the shot's module (all of an Orbit's but one are made above: its speed
+    plus the subject's, checked here only when the subject moves)."""
+    from orbit_policy.shot import ShotCommand
+    from orbit_sim.shots import get_shot
+
+    o = scene.orbit
+    try:
+        shot = get_shot(o.shot)
+        problem = shot.problem(ShotCommand(o.radius, o.altitude, o.speed, o.shot, o.params),
+                               scene)
+    except (KeyError, ValueError) as exc:
+        raise SceneError(f"orbit.shot: {str(exc)[:200]}") from None
+    if problem:
+        raise SceneError(f"orbit.{problem}")
+
+
+def _check_episode(scene: SceneConfig) -> None:
+    """The start altitude, the episode's fields, the starts and the boxes."""
+    r = scene.reward
     if not r.z_min < scene.start_altitude < r.z_max:
         raise SceneError("start_altitude: must lie inside the band (reward.z_min, reward.z_max)")
     if scene.dt <= 0:
@@ -487,8 +570,57 @@ def validate(scene: SceneConfig) -> None:
     for j, s in enumerate(scene.starts):
         if not (x0 < s[0] < x1 and y0 < s[1] < y1):
             raise SceneError(f"starts[{j}]: outside the arena {scene.arena}")
-    if np.linalg.norm(np.array(scene.starts[0]) - scene.orbit_center) < abs(o.radius) * 0.5:
-        raise SceneError("starts: the start circle is too close to the target")
+
+
+PATH_SAMPLE_M = 0.05
+"""Spacing (m) at which a waypoint path is checked against the boxes."""
+
+
+def subject_clearance(scene: SceneConfig, xy: np.ndarray) -> np.ndarray:
+    """Planar gap (m) between the subject's cylinder centred at each point of ``xy`` (S, 2)
+    and the nearest box or arena edge, (S,); negative when it overlaps one."""
+    p = np.asarray(xy, float).reshape(-1, 2)
+    x0, x1, y0, y1, _ = scene.arena
+    gap = np.min([p[:, 0] - x0, x1 - p[:, 0], p[:, 1] - y0, y1 - p[:, 1]], axis=0)
+    for b in scene.boxes:
+        half = np.asarray(b.half_extents[:2])
+        out = np.maximum(np.abs(p - np.asarray(b.center)) - half, 0.0)
+        inside = np.min(half - np.abs(p - np.asarray(b.center)), axis=1)
+        gap = np.minimum(gap, np.where(inside > 0, -inside, np.linalg.norm(out, axis=1)))
+    return gap - scene.target.radius
+
+
+def _check_subject(scene: SceneConfig) -> None:
+    """The subject's path: its fields, and a waypoint path keeping ``margin`` from the boxes
+    and the arena edges all along (a walk turns away by itself, from a clear start)."""
+    path = scene.subject.path
+    if path is None:
+        return
+    _check(path.kind in SUBJECT_PATH_KINDS, "subject.path.kind", f"be one of "
+           f"{SUBJECT_PATH_KINDS}", path.kind)
+    for name in ("speed", "turn_rate_max"):
+        _check(getattr(path, name) > 0, f"subject.path.{name}", "be > 0", getattr(path, name))
+    _check(path.margin >= 0, "subject.path.margin", "be >= 0", path.margin)
+    points = [scene.target.position, *path.waypoints]
+    if path.kind == "waypoints":
+        _check(len(path.waypoints) > 0, "subject.path.waypoints", "name at least one point",
+               path.waypoints)
+        if path.loop:
+            points.append(scene.target.position)
+    for i, (a, b) in enumerate(itertools.pairwise(points)):
+        length = math.dist(a, b)
+        _check(length > 0, f"subject.path.waypoints[{i}]", "differ from the point before it", b)
+        s = np.linspace(0.0, 1.0, max(math.ceil(length / PATH_SAMPLE_M), 1) + 1)[:, None]
+        line = np.asarray(a) + s * (np.asarray(b) - np.asarray(a))
+        gap = subject_clearance(scene, line)
+        j = int(np.argmin(gap))
+        _check(gap[j] >= path.margin, f"subject.path.waypoints[{i}]",
+               f"keep subject.path.margin = {path.margin:g} m from the boxes and the arena "
+               f"edges on the way there (closest {gap[j]:.2f} m at "
+               f"{np.round(line[j], 2).tolist()})", b)
+    _check(subject_clearance(scene, np.asarray(points[0]))[0] >= path.margin,
+           "target.position", f"keep subject.path.margin = {path.margin:g} m from the boxes "
+           "and the arena edges (its path starts there)", points[0])
 
 
 def _box_point_distance(b: Box, p: np.ndarray, planar: bool = False) -> float:
@@ -542,6 +674,7 @@ def scene_from_dict(data: dict[str, Any], path: Path | None = None,
         look = data.pop("appearance", None)  # None from to_dict(): today's look
         if look is not None:
             sub["appearance"] = _build(AppearanceConfig, look, "appearance")
+        sub["subject"] = _subject(data.pop("subject", {}))
         scene = _build(SceneConfig, data, "")
     except TypeError as e:
         raise SceneError(f"{path}: {e}") from e
@@ -556,6 +689,16 @@ def scene_from_dict(data: dict[str, Any], path: Path | None = None,
 
             scene = with_calibration(scene)
     return scene
+
+
+def _subject(data: Any) -> SubjectConfig:
+    """The ``[subject]`` table (its ``path`` a table or, from ``to_dict()``, None)."""
+    if not isinstance(data, dict):
+        raise SceneError(f"subject: must be a table, got {_show(data)}")
+    data = dict(data)
+    path = data.pop("path", None)
+    _build(SubjectConfig, data, "subject")  # no other field: names an unknown one
+    return SubjectConfig(None if path is None else _build(SubjectPath, path, "subject.path"))
 
 
 def calibration_cache_dir() -> Path:
@@ -593,6 +736,9 @@ def scene_to_toml(scene: SceneConfig, header: str = "") -> str:
     look = data.pop("appearance")
     if look is not None:
         tables["appearance"] = look
+    path = data.pop("subject")["path"]
+    if path is not None:
+        tables["subject.path"] = path
     boxes = data.pop("boxes")
     lines = [f"# {line}" if line else "#" for line in header.splitlines()]
     lines += _toml_pairs(data)

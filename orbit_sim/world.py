@@ -262,6 +262,12 @@ class World:
             pb.resetBasePositionAndOrientation(body, pos, (0, 0, 0, 1),
                                                physicsClientId=self.client)
 
+    def move_target(self, xy: np.ndarray) -> None:
+        """Put the subject's body at x, y (a moving subject)."""
+        pos = (float(xy[0]), float(xy[1]), self.scene.target.height / 2)
+        pb.resetBasePositionAndOrientation(self.target_id, pos, (0, 0, 0, 1),
+                                           physicsClientId=self.client)
+
     def render_raw(self, q: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
         """The bare pybullet camera call: RGBA (H, W, 4) and segmentation (H, W)."""
         n = self.scene.camera.size

@@ -22,7 +22,6 @@ from orbit_sim.env import OrbitEnv
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.metrics import EpisodeMetrics
-from orbit_sim.reference import OrbitReference
 from orbit_sim.rewards import (
     RewardTerms,
     altitude_reward,
@@ -40,6 +39,7 @@ from orbit_sim.scene import (
     load_scene,
     scene_from_dict,
 )
+from orbit_sim.shots.orbit import OrbitReference
 from orbit_sim.tracker import YawTracker
 from orbit_sim.world import World
 
