@@ -655,8 +655,10 @@ def decode_step_info(msg: Any) -> dict[str, bool | int | float | str]:
 
 def encode_shot_command(cmd: ShotCommand, ns: int = 0) -> DiagnosticArray:
     """DiagnosticArray with status "orbit/shot": the operator's shot command (``shot`` type,
-    signed ``radius``, ``altitude``, ``speed``); stamped ``ns``, the time it was given."""
+    signed ``radius``, ``altitude``, ``speed``, then the type's further parameters by name);
+    stamped ``ns``, the time it was given."""
     items = [(k, _format_value(getattr(cmd, k))) for k in SHOT_KEYS]
+    items += [(k, _format_value(v)) for k, v in cmd.params]
     return _diagnostic(ns, SHOT_STATUS, items, DiagnosticStatus.OK, "")
 
 
@@ -666,8 +668,9 @@ def decode_shot_command(msg: Any) -> ShotCommand:
     validate_diagnostic(msg, SHOT_STATUS, SHOT_KEYS)
     values = {kv.key: kv.value for kv in find_status(msg, SHOT_STATUS).values}
     numbers = {k: _parse_value(values[k]) for k in SHOT_KEYS if k != "shot"}
+    params = tuple((k, _parse_value(v)) for k, v in values.items() if k not in SHOT_KEYS)
     try:
-        return ShotCommand(shot=values["shot"], **numbers)
+        return ShotCommand(shot=values["shot"], params=params, **numbers)
     except ValueError as exc:
         raise MessageError(f"shot command: {exc}") from None
 

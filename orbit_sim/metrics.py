@@ -12,6 +12,8 @@ from orbit_sim.scene import SceneConfig
 
 ORBIT_PHASE_TOLERANCE = 1.0
 """The orbit phase starts at the first step within this distance (m) of the orbit circle."""
+SHOT_PHASE_TOLERANCE = 1.0
+"""The shot phase starts at the first step within this distance (m) of the reference q_d."""
 
 
 @dataclass
@@ -23,6 +25,7 @@ class EpisodeMetrics:
     terms: dict[str, list[float]] = field(default_factory=lambda: {t: [] for t in TERMS})
     visible: list[bool] = field(default_factory=list)
     radial: list[float] = field(default_factory=list)
+    tracking: list[float] = field(default_factory=list)
     altitude: list[float] = field(default_factory=list)
     z: list[float] = field(default_factory=list)
     clearance: list[float] = field(default_factory=list)
@@ -40,6 +43,7 @@ class EpisodeMetrics:
             self.terms[name].append(value)
         self.visible.append(bool(info["visible"]))
         self.radial.append(info["radial_error"])
+        self.tracking.append(info["tracking_error"])
         self.altitude.append(info["altitude_error"])
         self.z.append(float(gt.q[2]))
         self.clearance.append(info["clearance"])
@@ -52,6 +56,9 @@ class EpisodeMetrics:
         start = int(near[0]) if near.size else len(radial)
         band = self.scene.reward
         z = np.array(self.z)
+        tracking = np.array(self.tracking)
+        close = np.flatnonzero(tracking <= SHOT_PHASE_TOLERANCE)
+        shot_start = int(close[0]) if close.size else len(tracking)
 
         def rmse(x: np.ndarray) -> float | None:
             return float(np.sqrt(np.mean(x**2))) if x.size else None
@@ -67,6 +74,10 @@ class EpisodeMetrics:
             "altitude_rmse_m": rmse(alt[start:]),
             "altitude_in_band_share": float(np.mean((z > band.z_min) & (z < band.z_max)))
             if z.size else 0.0,
+            "shot": self.scene.orbit.shot,
+            "shot_phase_start_step": shot_start + 1 if close.size else None,
+            "tracking_rmse_m": rmse(tracking[shot_start:]),
+            "distance_rmse_m": rmse(radial[shot_start:]),
             "min_clearance_m": float(np.min(self.clearance)) if self.clearance else None,
             "collisions": self.collisions,
             "mean_cosine_smoothness": float(np.mean(self.terms["smoothness"][1:]))

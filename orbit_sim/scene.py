@@ -99,7 +99,8 @@ class SubjectPath:
     heading_deg: float = 0.0
     """Initial heading of the random walk (deg, from +x)."""
     turn_rate_max: float = 0.5
-    """Largest turn rate of the random walk (rad/s), also when it turns away from a box."""
+    """Largest turn rate (rad/s): of the random walk, also when it turns away from a box; on
+    a waypoint path, how fast it turns to face the next segment (a chase swings round)."""
     margin: float = 1.0
     """Clearance kept between the subject's cylinder and the boxes and arena edges (m): the
     waypoint path is checked at load, the walk turns away before it would come closer."""

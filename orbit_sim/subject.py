@@ -19,6 +19,8 @@ from orbit_sim.scene import SceneConfig, SubjectPath, subject_clearance
 
 LOOKAHEAD_S = 2.0
 """How far ahead (s of walking) the random walk looks for what it must turn away from."""
+LOOKAHEAD_SAMPLES = 13
+"""Points checked along the look-ahead (the first is where the subject is)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,10 +33,14 @@ class SubjectState:
     """x, y velocity (m/s)."""
     heading: float
     """Direction it faces (rad, from +x): of its motion, or the last one when it stops."""
+    yaw_rate: float = 0.0
+    """How fast ``heading`` turns (rad/s, > 0 counter-clockwise)."""
 
     def predict(self, dt: float) -> SubjectState:
-        """The state ``dt`` seconds on at constant velocity (the teacher's prediction)."""
-        return SubjectState(self.position + dt * self.velocity, self.velocity, self.heading)
+        """The state ``dt`` seconds on at constant velocity and turn rate (the teacher's
+        prediction: the position moves straight on, the heading keeps turning)."""
+        return SubjectState(self.position + dt * self.velocity, self.velocity,
+                            self.heading + dt * self.yaw_rate, self.yaw_rate)
 
 
 def still(xy: tuple[float, float] | np.ndarray, heading: float = 0.0) -> SubjectState:
@@ -42,10 +48,12 @@ def still(xy: tuple[float, float] | np.ndarray, heading: float = 0.0) -> Subject
     return SubjectState(np.asarray(xy, float), np.zeros(2), heading)
 
 
-def waypoint_state(points: np.ndarray, speed: float, loop: bool, t: float) -> SubjectState:
+def waypoint_state(points: np.ndarray, speed: float, loop: bool, t: float,
+                   turn_rate: float = math.inf) -> SubjectState:
     """The state at time ``t`` of a subject walking the polyline ``points`` (K, 2) at
     ``speed`` from its first point (round again when ``loop``: the last point joins the first;
-    else stopped at the last one, facing along the last segment)."""
+    else stopped at the last one). At each corner it walks on along the new segment at once
+    and turns to face it at ``turn_rate`` (rad/s; inf: at once)."""
     p = np.asarray(points, float)
     if loop:
         p = np.vstack([p, p[:1]])
@@ -53,15 +61,24 @@ def waypoint_state(points: np.ndarray, speed: float, loop: bool, t: float) -> Su
     lengths = np.linalg.norm(seg, axis=1)
     ends = np.cumsum(lengths)
     s = speed * max(t, 0.0)
-    moving = True
+    moving, lap = True, 0
     if loop:
-        s %= ends[-1]
+        lap, s = divmod(s, ends[-1])
     elif s >= ends[-1]:
         s, moving = ends[-1], False
     i = min(int(np.searchsorted(ends, s, side="right")), len(seg) - 1)
     u = seg[i] / lengths[i]
     pos = p[i + 1] - (ends[i] - s) * u
-    return SubjectState(pos, speed * u if moving else np.zeros(2), math.atan2(u[1], u[0]))
+    heading, rate = math.atan2(u[1], u[0]), 0.0
+    if i > 0 or lap > 0:
+        before = seg[i - 1]  # seg[-1] closes the loop
+        turn = math.remainder(heading - math.atan2(before[1], before[0]), math.tau)
+        left = abs(turn) - turn_rate * (s - (ends[i - 1] if i > 0 else 0.0)) / speed
+        if left > 0 and moving:
+            heading -= math.copysign(left, turn)
+            rate = math.copysign(turn_rate, turn)
+    return SubjectState(pos, speed * u if moving else np.zeros(2),
+                        math.remainder(heading, math.tau), rate)
 
 
 class SubjectMotion:
@@ -73,6 +90,8 @@ class SubjectMotion:
         self.t = 0.0
         self.state = still(scene.target.position)
         self._rng = np.random.default_rng(0)
+        self._away = 0.0
+        """The side (+1 left, -1 right, 0 none) the walk is turning away to."""
 
     @property
     def moving(self) -> bool:
@@ -86,9 +105,11 @@ class SubjectMotion:
         if path is None:
             self.state = still(start)
         elif path.kind == "waypoints":
-            self.state = waypoint_state(self._points(), path.speed, path.loop, 0.0)
+            self.state = waypoint_state(self._points(), path.speed, path.loop, 0.0,
+                                        path.turn_rate_max)
         else:
             self._rng = np.random.default_rng(path.seed)
+            self._away = 0.0
             h = math.radians(path.heading_deg)
             self.state = SubjectState(np.asarray(start, float),
                                       path.speed * np.array([math.cos(h), math.sin(h)]), h)
@@ -104,32 +125,39 @@ class SubjectMotion:
         if path is None:
             return self.state
         if path.kind == "waypoints":
-            self.state = waypoint_state(self._points(), path.speed, path.loop, self.t)
+            self.state = waypoint_state(self._points(), path.speed, path.loop, self.t,
+                                        path.turn_rate_max)
         else:
             self.state = self._walk(dt)
         return self.state
 
-    def _clear(self, xy: np.ndarray) -> np.ndarray:
-        return subject_clearance(self.scene, xy) >= self.path.margin
+    def _gap(self, position: np.ndarray, heading: float) -> float:
+        """Least clearance along the look-ahead from ``position`` at ``heading`` (m): the
+        longer of LOOKAHEAD_S of walking and the turning radius."""
+        path = self.path
+        reach = max(path.speed * LOOKAHEAD_S, path.speed / path.turn_rate_max)
+        d = np.linspace(0.0, reach, LOOKAHEAD_SAMPLES)[1:, None]
+        line = position + d * np.array([math.cos(heading), math.sin(heading)])
+        return float(subject_clearance(self.scene, line).min())
 
     def _walk(self, dt: float) -> SubjectState:
-        """One step of the random walk: a random turn within the rate limit, or the largest
-        turn away when the look-ahead point is not clear; no move if the next point is not."""
+        """One step of the random walk: a random turn within the rate limit, or, while the
+        look-ahead comes closer than the margin, the largest turn away (to the clearer side,
+        kept until it is clear); no move (only the turn) if the next point is not clear."""
         path, st = self.path, self.state
         turn = path.turn_rate_max * dt
-        ahead = path.speed * LOOKAHEAD_S
-
-        def point(h: float, d: float) -> np.ndarray:
-            return st.position + d * np.array([math.cos(h), math.sin(h)])
-
         heading = st.heading + self._rng.uniform(-turn, turn)
-        if not self._clear(point(heading, ahead))[0]:
-            options = [st.heading + turn, st.heading - turn]
-            gaps = subject_clearance(self.scene, np.array([point(h, ahead) for h in options]))
-            heading = options[int(np.argmax(gaps))]
+        if self._gap(st.position, heading) < path.margin:
+            if self._away == 0.0:
+                self._away = max((1.0, -1.0),
+                                 key=lambda side: self._gap(st.position, st.heading + side * turn))
+            heading = st.heading + self._away * turn
+        else:
+            self._away = 0.0
         heading = math.remainder(heading, math.tau)
-        step = point(heading, path.speed * dt)
-        if not self._clear(step)[0]:
-            return SubjectState(st.position, np.zeros(2), heading)
         u = np.array([math.cos(heading), math.sin(heading)])
-        return SubjectState(step, path.speed * u, heading)
+        step = st.position + path.speed * dt * u
+        rate = math.remainder(heading - st.heading, math.tau) / dt
+        if subject_clearance(self.scene, step)[0] < path.margin:
+            return SubjectState(st.position, np.zeros(2), heading, rate)
+        return SubjectState(step, path.speed * u, heading, rate)

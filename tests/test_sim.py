@@ -306,6 +306,7 @@ def test_eval_metrics_on_a_hand_made_episode(scene):
         gt = GroundTruth(np.array([0.0, 0.0, z]), 0.0, np.zeros(3), np.zeros((0, 4)),
                          np.zeros((10, 3)), step=step)
         return {"ground_truth": gt, "radial_error": radial, "altitude_error": z - 2.5,
+                "tracking_error": abs(radial),
                 "visible": visible, "clearance": clearance, "reward_no_smooth": reward,
                 "collision": False, "terms": {"orbit": 1.0, "altitude": 0.0, "obstacle": 0.0,
                                               "occlusion": 1.0, "smoothness": smooth}}
