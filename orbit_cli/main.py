@@ -9,7 +9,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -42,9 +42,30 @@ def add_shot_arguments(p: argparse.ArgumentParser) -> None:
                    help="sets the sign of the radius (seen from above)")
 
 
-def shot_overrides(args: argparse.Namespace) -> dict[str, float | str | None]:
+def _shot_param(text: str) -> tuple[str, float]:
+    name, _, value = text.partition("=")
+    try:
+        return name.strip(), float(value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"--shot-param takes name=value, got {text!r}") from e
+
+
+def add_shot_type_arguments(p: argparse.ArgumentParser) -> None:
+    """``--shot TYPE --shot-param name=value``: the shot type and its further parameters
+    (docs/shots.md: what radius, altitude and speed mean for each)."""
+    p.add_argument("--shot", help="shot type: orbit, chase, flyby or another registered one "
+                                  "(default: the scene's)")
+    p.add_argument("--shot-param", type=_shot_param, action="append", metavar="NAME=VALUE",
+                   help="a further parameter of the shot type (repeatable)")
+
+
+def shot_overrides(args: argparse.Namespace) -> dict[str, Any]:
     """The ``with_shot`` keyword arguments given on the command line."""
-    return {k: getattr(args, k) for k in ("radius", "altitude", "speed", "direction")}
+    out = {k: getattr(args, k) for k in ("radius", "altitude", "speed", "direction")}
+    if hasattr(args, "shot_param"):
+        out["shot"] = args.shot
+        out["params"] = None if args.shot_param is None else tuple(args.shot_param)
+    return out
 
 
 def train_inputs(args: argparse.Namespace) -> tuple[str, ...] | None:
@@ -394,6 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="reset seed (with --suite: of each scene's first episode)")
     e.add_argument("--out", default="out/eval")
     add_shot_arguments(e)
+    add_shot_type_arguments(e)
     e.add_argument("--suite", metavar="DIR",
                    help="every start of every scene file in DIR, and the MPC on the same "
                         "episodes; writes suite.json and suite.md to --out")
@@ -423,6 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--scenes", choices=["fixed", "random"],
                    help="random: a generated scene per episode (evaluation stays on --scene)")
     add_shot_arguments(t)
+    t.add_argument("--shot", help="shot type of the training episodes (orbit_sim.shots), or "
+                                  "mix: each episode draws one, with its example command")
     t.add_argument("--episodes", type=int)
     t.add_argument("--seed", type=int)
     t.add_argument("--out", help="run directory (resumed if present)")
@@ -603,6 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sh = sub.add_parser("shot", help="command the shot of a running graph (latched /orbit/shot)")
     add_shot_arguments(sh)
+    add_shot_type_arguments(sh)
     shot.add_arguments(sh)
     sh.set_defaults(func=shot.run)
 

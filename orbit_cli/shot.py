@@ -36,14 +36,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def command_of(args: argparse.Namespace) -> ShotCommand:
     """The ShotCommand of the arguments (ValueError names what is missing or wrong)."""
     from orbit_policy.shot import ShotCommand
+    from orbit_sim.shots import SHOTS
 
+    if (args.shot or "orbit") not in SHOTS:
+        raise ValueError(f"--shot: must be one of {sorted(SHOTS)}, got {args.shot[:40]!r}")
     missing = [f"--{k}" for k in ("radius", "altitude", "speed") if getattr(args, k) is None]
     if missing:
         raise ValueError(f"{', '.join(missing)} required")
     radius = args.radius
     if args.direction is not None:
         radius = abs(radius) if args.direction == "cw" else -abs(radius)
-    return ShotCommand(radius, args.altitude, args.speed)
+    return ShotCommand(radius, args.altitude, args.speed, args.shot or "orbit",
+                       tuple(args.shot_param or ()))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         rclpy.try_shutdown()
     print(json.dumps({"topic": spec.name, "shot": cmd.shot, "radius": cmd.radius,
-                      "altitude": cmd.altitude, "speed": cmd.speed,
+                      "altitude": cmd.altitude, "speed": cmd.speed, "params": dict(cmd.params),
                       "subscribers": subscribers, "acknowledged": acked}))
     if not subscribers:
         print(f"orbit shot: no subscriber of {spec.name} within {args.wait:g} s",

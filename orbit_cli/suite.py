@@ -72,6 +72,7 @@ def _episode(env: OrbitEnv, controller: Controller, start: tuple[float, float], 
     return {"start": list(start), "seed": seed, "mean_reward": m["mean_reward"],
             "visible_share": m["visible_share"], "radius_rmse_m": m["radius_rmse_m"],
             "altitude_rmse_m": m["altitude_rmse_m"], "collisions": m["collisions"],
+            **{k: m[k] for k in SHOT_METRICS},
             "early_end": m["steps"] < env.scene.max_steps, "steps": m["steps"],
             **{k: m[k] for k in SHIELD_METRICS if k in m}}
 
@@ -90,10 +91,33 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
             "radius_rmse_m": _rms([e["radius_rmse_m"] for e in episodes]),
             "altitude_rmse_m": _rms([e["altitude_rmse_m"] for e in episodes]),
             "orbit_not_reached": sum(e["radius_rmse_m"] is None for e in episodes),
+            **shot_aggregate(episodes),
             "collisions": int(sum(e["collisions"] for e in episodes)),
             "early_ends": int(sum(e["early_end"] for e in episodes)),
             **{k: float(np.mean([e[k] for e in episodes])) for k in SHIELD_METRICS
                if all(k in e for e in episodes)}}
+
+
+SHOT_METRICS = ("shot", "tracking_rmse_m", "distance_rmse_m", "min_clearance_m",
+                "mean_cosine_smoothness", "controller_ms_median")
+"""Per-episode metrics of the shot family (:mod:`orbit_sim.metrics`) the suite keeps."""
+
+
+def shot_aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """The shot metrics of some episodes (of reports that hold them): RMS of the tracking and
+    distance RMSEs over the episodes that reached the shot, the least clearance, the mean
+    smoothness and the median of the episodes' median controller time."""
+    if not all("tracking_rmse_m" in e for e in episodes):
+        return {}
+    return {"shots": sorted({e["shot"] for e in episodes}),
+            "tracking_rmse_m": _rms([e["tracking_rmse_m"] for e in episodes]),
+            "distance_rmse_m": _rms([e["distance_rmse_m"] for e in episodes]),
+            "shot_not_reached": sum(e["tracking_rmse_m"] is None for e in episodes),
+            "min_clearance_m": min(e["min_clearance_m"] for e in episodes),
+            "mean_cosine_smoothness": float(np.mean([e["mean_cosine_smoothness"]
+                                                     for e in episodes])),
+            "controller_ms_median": float(np.median([e["controller_ms_median"]
+                                                     for e in episodes]))}
 
 
 def _ratio(ours: float, mpc: float) -> float | None:
@@ -197,10 +221,29 @@ def suite_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def shot_table(report: dict[str, Any]) -> str:
+    """The shot metrics of the report's controller as a Markdown table, a row per scene and
+    one for the whole suite."""
+    head = ("| scene | shot | tracking RMSE (m) | distance RMSE (m) | not reached | visible | "
+            "min clearance (m) | smoothness | collisions | controller median (ms) |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, r in [*report["scenes"].items(), ("**all**", report)]:
+        lines.append(
+            f"| {name} | {', '.join(r['shots'])} | {fmt_or_dash(r['tracking_rmse_m'], '.2f')} | "
+            f"{fmt_or_dash(r['distance_rmse_m'], '.2f')} | {r['shot_not_reached']} | "
+            f"{r['visible_share']:.2f} | {r['min_clearance_m']:.2f} | "
+            f"{r['mean_cosine_smoothness']:.3f} | {r['collisions']} | "
+            f"{r['controller_ms_median']:.2f} |")
+    return "\n".join(lines)
+
+
 def write_suite(report: dict[str, Any], out: Path) -> str:
-    """``suite.json`` and ``suite.md`` (the table) into ``out``; returns the table."""
+    """``suite.json`` and ``suite.md`` (the table, and the shot metrics' when the report
+    holds them) into ``out``; returns the table."""
     out.mkdir(parents=True, exist_ok=True)
     table = suite_table(report)
+    if "tracking_rmse_m" in report:
+        table += f"\n\nShot metrics of {report['controller']}:\n\n{shot_table(report)}"
     (out / "suite.json").write_text(json.dumps(report, indent=2) + "\n")
     preset = report.get("appearance")
     under = f" under appearance {preset}" if preset else ""

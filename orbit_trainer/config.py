@@ -216,14 +216,17 @@ class TrainConfig:
     """Override of the scene's orbit speed (m/s)."""
     direction: str | None = None
     """``cw`` or ``ccw``: sets the sign of the (overridden or scene) radius."""
+    shot: str | None = None
+    """Override of the scene's shot type (:mod:`orbit_sim.shots`), or ``mix``: each episode
+    flies a registered type drawn uniformly, with its example command."""
 
     def __post_init__(self) -> None:
         if self.scenes not in SCENE_MODES:
             raise ValueError(f"scenes must be one of {SCENE_MODES}, got {self.scenes!r}")
-        shot = (self.radius, self.altitude, self.speed, self.direction)
+        shot = (self.radius, self.altitude, self.speed, self.direction, self.shot)
         if self.scenes == "random" and any(v is not None for v in shot):
             raise ValueError("scenes='random' draws each episode's shot: drop the shot "
-                             "overrides (radius, altitude, speed, direction)")
+                             "overrides (radius, altitude, speed, direction, shot)")
         integer("episodes", self.episodes, 0)  # 0: only what --from-bag pre-fills
         for name in ("eval_every", "checkpoint_every", "torch_threads"):
             integer(name, getattr(self, name), 1)

@@ -50,6 +50,7 @@ from orbit_sim.generator import GeneratorConfig, SceneSampler
 from orbit_sim.rewards import TERMS
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import SceneConfig, load_scene
+from orbit_sim.shots.base import ShotMix
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import ConfigError, DDPGConfig, TrainConfig
 from orbit_trainer.ddpg import DDPGAgent
@@ -88,7 +89,8 @@ def run_scene(cfg: TrainConfig) -> SceneConfig:
         reward = dataclasses.replace(reward, sigma_smooth=cfg.sigma_smooth)
     jitter = scene.jitter if cfg.jitter is None else cfg.jitter
     scene = dataclasses.replace(scene, reward=reward, jitter=jitter)
-    return scene.with_shot(cfg.radius, cfg.altitude, cfg.speed, cfg.direction)
+    return scene.with_shot(cfg.radius, cfg.altitude, cfg.speed, cfg.direction,
+                           shot=None if cfg.shot == "mix" else cfg.shot)
 
 
 def evaluate(agent: DDPGAgent, env: OrbitEnv) -> list[dict[str, Any]]:
@@ -296,7 +298,8 @@ class Trainer:
             self.env = OrbitEnv(self.scene, scene_sampler=SceneSampler(gen))
             self.teacher = MPCTeacher.for_scene(self.scene, n_spheres=gen.max_boxes + 1)
         else:
-            self.env = OrbitEnv(self.scene)
+            self.env = OrbitEnv(self.scene, scene_sampler=ShotMix(self.scene)
+                                if cfg.shot == "mix" else None)
             self.teacher = MPCTeacher.for_scene(self.scene)
         self.eval_env = OrbitEnv(self.scene)
         self.agent = DDPGAgent(policy, ddpg, seed=cfg.seed)

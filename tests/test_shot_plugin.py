@@ -62,6 +62,9 @@ class Dronie:
     def tracking_reward(self, q: np.ndarray, q_d: np.ndarray, cfg: RewardConfig) -> float:
         return squared_error_reward(q, q_d, cfg)
 
+    def example(self, scene: SceneConfig) -> ShotCommand:
+        return ShotCommand(6.0, scene.orbit.altitude, 0.8, self.name)
+
 
 @pytest.fixture(scope="module")
 def dronie():

@@ -11,6 +11,7 @@ the trainer only go through this interface, so a new shot is one new module call
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import ClassVar, Protocol
 
 import numpy as np
@@ -69,6 +70,10 @@ class Shot(Protocol):
         """The reward's tracking term r_d (the shared terms are the reward's own)."""
         ...
 
+    def example(self, scene: SceneConfig) -> ShotCommand:
+        """A command of this type that ``scene`` can fly (what the shot mix draws)."""
+        ...
+
 
 def squared_error_reward(q: np.ndarray, q_d: np.ndarray, cfg: RewardConfig) -> float:
     """The paper's tracking term (eqs. 8-9) on any reference: what the built-in shots use."""
@@ -92,6 +97,23 @@ def get_shot(name: str) -> Shot:
         return SHOTS[name]
     except KeyError:
         raise KeyError(f"unknown shot {name!r}; known: {sorted(SHOTS)}") from None
+
+
+@dataclass(frozen=True)
+class ShotMix:
+    """A scene sampler (``OrbitEnv(scene_sampler=...)``) flying, each episode, ``scene`` with
+    the example command of a registered shot type drawn uniformly: ``orbit train --shot
+    mix``."""
+
+    scene: SceneConfig
+    """The scene every episode is flown in."""
+
+    def __call__(self, rng: np.random.Generator) -> SceneConfig:
+        """The scene with the drawn type's example command."""
+        shot = SHOTS[sorted(SHOTS)[int(rng.integers(len(SHOTS)))]]
+        cmd = shot.example(self.scene)
+        return self.scene.with_shot(cmd.radius, cmd.altitude, cmd.speed, shot=cmd.shot,
+                                    params=cmd.params)
 
 
 def band_problem(cmd: ShotCommand, scene: SceneConfig) -> str | None:

@@ -87,5 +87,9 @@ class Chase:
         """Eqs. 8-9 on the chase reference."""
         return squared_error_reward(q, q_d, cfg)
 
+    def example(self, scene: SceneConfig) -> ShotCommand:
+        """5 m behind at the scene's shot altitude, approached at 2 m/s."""
+        return ShotCommand(5.0, scene.orbit.altitude, 2.0, self.name)
+
 
 CHASE = register(Chase())

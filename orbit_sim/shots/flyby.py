@@ -88,5 +88,11 @@ class Flyby:
         """Eqs. 8-9 on the pass."""
         return squared_error_reward(q, q_d, cfg)
 
+    def example(self, scene: SceneConfig) -> ShotCommand:
+        """4 m to the right at the scene's shot altitude, from 10 m behind to 10 m ahead, as
+        fast as the subject leaves room for (at most 2 m/s)."""
+        room = min(scene.velocity_limit[:2]) - subject_speed(scene)
+        return ShotCommand(4.0, scene.orbit.altitude, min(2.0, room - 0.5), self.name)
+
 
 FLYBY = register(Flyby())

@@ -112,5 +112,14 @@ class Orbit:
         """Eqs. 8-9."""
         return squared_error_reward(q, q_d, cfg)
 
+    def example(self, scene: SceneConfig) -> ShotCommand:
+        """The scene's own Orbit, else -6 m at 2.5 m, as fast as the subject leaves room for
+        (at most 2 m/s)."""
+        o = scene.orbit
+        if o.shot == "orbit":
+            return ShotCommand(o.radius, o.altitude, o.speed)
+        room = min(scene.velocity_limit[:2]) - subject_speed(scene)
+        return ShotCommand(-6.0, o.altitude, min(2.0, room))
+
 
 ORBIT = register(Orbit())
