@@ -157,6 +157,11 @@ def cmd_scenes(args: argparse.Namespace) -> int:
                                 "`orbit scenes visual-suite` (orbit_sim/visual_suite.py)")
         print(json.dumps({"wrote": [str(p) for p in paths]}))
         return 0
+    if args.action == "shot-suites":
+        from orbit_sim.shot_suite import write_shot_suites
+
+        print(json.dumps({"wrote": [str(p) for p in write_shot_suites(Path(args.out))]}))
+        return 0
     if args.seed is None:
         print("orbit scenes generate: --seed is required", file=sys.stderr)
         return 2
@@ -609,10 +614,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_calibrate)
 
     sc = sub.add_parser("scenes", help="write a generated scene file, or the dev suite's files")
-    sc.add_argument("action", choices=["generate", "suite", "visual-suite"])
+    sc.add_argument("action", choices=["generate", "suite", "visual-suite", "shot-suites"])
     sc.add_argument("--seed", type=int, help="generate: the generator's seed")
     sc.add_argument("--out", required=True,
-                    help="generate: scene file to write (.toml); suite, visual-suite: its folder")
+                    help="generate: scene file to write (.toml); suite, visual-suite: its folder; "
+                         "shot-suites: the folder of one folder per shot")
     sc.set_defaults(func=cmd_scenes)
 
     la = sub.add_parser("launch", help="start a node graph from a profile (one process per node)")

@@ -21,7 +21,7 @@ GENERATED_SEEDS = (5, 11, 14)
 """Seeds of the generator's scenes in the suite."""
 
 
-def _ring(center: tuple[float, float], radius: float, bearings_deg: tuple[float, ...],
+def ring(center: tuple[float, float], radius: float, bearings_deg: tuple[float, ...],
           ) -> tuple[tuple[float, float], ...]:
     """Starts on one circle around ``center`` at the given bearings (deg, from +x)."""
     return tuple((round(center[0] + radius * math.cos(math.radians(b)), 4) + 0.0,
@@ -44,31 +44,31 @@ def dev_suite() -> dict[str, tuple[SceneConfig, str]]:
             paper, starts=((0.0, 0.0), (0.0, 20.0), (20.0, 0.0), (10.0 - r14, 10.0))),
             "the paper scene: its two evaluation starts and two more on its start circle"),
         "open14": (dataclasses.replace(
-            paper, boxes=(), starts=_ring(c, 14.0, (0, 90, 180, 270))),
+            paper, boxes=(), starts=ring(c, 14.0, (0, 90, 180, 270))),
             "no boxes, 14 m starts at four bearings (the default policy's ground descent)"),
         "clockwise": (dataclasses.replace(
             _shot(paper, radius=6.0), starts=((0.0, 0.0), (0.0, 20.0), (20.0, 0.0))),
             "the paper scene with a clockwise shot (radius +6 m)"),
         "radius4": (dataclasses.replace(
             _shot(paper, radius=-4.0, altitude=3.0, speed=1.8), boxes=paper.boxes[:2],
-            starts=_ring(c, 12.0, (45, 160, 280))),
+            starts=ring(c, 12.0, (45, 160, 280))),
             "a tight counter-clockwise orbit, 4 m at 3 m altitude"),
         "radius10": (dataclasses.replace(
             _shot(paper, radius=10.0, altitude=2.0, speed=3.0),
             boxes=(Box((2.0, 24.0), (1.0, 1.0, 2.0)), Box((23.0, 1.0), (1.2, 0.8, 1.8))),
-            starts=_ring(c, 15.0, (30, 135, 250))),
+            starts=ring(c, 15.0, (30, 135, 250))),
             "a wide clockwise orbit, 10 m at 2 m altitude and 3 m/s"),
         "offcentre": (dataclasses.replace(
             _shot(paper, radius=-5.0, altitude=2.8, speed=2.0),
             target=dataclasses.replace(paper.target, position=far),
             boxes=(Box((13.0, 14.5), (1.0, 1.0, 2.0)), Box((4.0, 14.5), (0.8, 0.8, 1.5))),
-            starts=_ring(far, 12.0, (-20, -60, -90))),
+            starts=ring(far, 12.0, (-20, -60, -90))),
             "the subject near the arena's corner (4, 22), orbit 5 m"),
         "jitter": (dataclasses.replace(
-            paper, jitter=1.0, starts=_ring(c, r14, (225, 135, 260, 180))),
+            paper, jitter=1.0, starts=ring(c, r14, (225, 135, 260, 180))),
             "the paper boxes jittered by up to 1 m (seeds fix the draw per episode)"),
         "approach": (dataclasses.replace(
-            paper, starts=_ring(c, 17.5, (200, 240, 300)),
+            paper, starts=ring(c, 17.5, (200, 240, 300)),
             boxes=(Box((-1.0, 6.0), (0.8, 0.8, 2.5)), Box((4.6, -1.2), (1.2, 0.6, 2.0)),
                    Box((15.4, -1.3), (0.7, 1.3, 1.5)))),
             "long approaches (17.5 m) with a box on each line in, well inside the orbit's "

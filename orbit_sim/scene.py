@@ -604,21 +604,22 @@ def _check_subject(scene: SceneConfig) -> None:
     _check(path.margin >= 0, "subject.path.margin", "be >= 0", path.margin)
     points = [scene.target.position, *path.waypoints]
     if path.kind == "waypoints":
+        from orbit_sim.subject import path_samples
+
         _check(len(path.waypoints) > 0, "subject.path.waypoints", "name at least one point",
                path.waypoints)
-        if path.loop:
-            points.append(scene.target.position)
-    for i, (a, b) in enumerate(itertools.pairwise(points)):
-        length = math.dist(a, b)
-        _check(length > 0, f"subject.path.waypoints[{i}]", "differ from the point before it", b)
-        s = np.linspace(0.0, 1.0, max(math.ceil(length / PATH_SAMPLE_M), 1) + 1)[:, None]
-        line = np.asarray(a) + s * (np.asarray(b) - np.asarray(a))
+        closed = [*points, points[0]] if path.loop else points
+        for i, (a, b) in enumerate(itertools.pairwise(closed)):
+            _check(math.dist(a, b) > 0, f"subject.path.waypoints[{i}]",
+                   "differ from the point before it", b)
+        line = path_samples(np.array(points), path.loop, path.speed / path.turn_rate_max,
+                            PATH_SAMPLE_M)
         gap = subject_clearance(scene, line)
         j = int(np.argmin(gap))
-        _check(gap[j] >= path.margin, f"subject.path.waypoints[{i}]",
+        _check(gap[j] >= path.margin, "subject.path.waypoints",
                f"keep subject.path.margin = {path.margin:g} m from the boxes and the arena "
-               f"edges on the way there (closest {gap[j]:.2f} m at "
-               f"{np.round(line[j], 2).tolist()})", b)
+               f"edges all along (closest {gap[j]:.2f} m at {np.round(line[j], 2).tolist()})",
+               path.waypoints)
     _check(subject_clearance(scene, np.asarray(points[0]))[0] >= path.margin,
            "target.position", f"keep subject.path.margin = {path.margin:g} m from the boxes "
            "and the arena edges (its path starts there)", points[0])

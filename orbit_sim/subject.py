@@ -48,37 +48,94 @@ def still(xy: tuple[float, float] | np.ndarray, heading: float = 0.0) -> Subject
     return SubjectState(np.asarray(xy, float), np.zeros(2), heading)
 
 
-def waypoint_state(points: np.ndarray, speed: float, loop: bool, t: float,
-                   turn_rate: float = math.inf) -> SubjectState:
-    """The state at time ``t`` of a subject walking the polyline ``points`` (K, 2) at
-    ``speed`` from its first point (round again when ``loop``: the last point joins the first;
-    else stopped at the last one). At each corner it walks on along the new segment at once
-    and turns to face it at ``turn_rate`` (rad/s; inf: at once)."""
+@dataclass(frozen=True)
+class _Piece:
+    """A straight piece (``radius`` 0) or a circular arc of a waypoint path."""
+
+    start: np.ndarray
+    """Where it starts (2,)."""
+    heading: float
+    """Heading at its start (rad)."""
+    length: float
+    """Arc length (m)."""
+    radius: float = 0.0
+    """Arc radius (m); 0 for a straight piece."""
+    turn: float = 0.0
+    """Side of the arc: +1 counter-clockwise, -1 clockwise."""
+
+    def at(self, s: float) -> tuple[np.ndarray, float]:
+        """Position and heading ``s`` metres into the piece."""
+        h0 = self.heading
+        if self.radius == 0.0:
+            return self.start + s * np.array([math.cos(h0), math.sin(h0)]), h0
+        h = h0 + self.turn * s / self.radius
+        # the centre is at start + turn * radius * left normal of h0
+        centre = self.start + self.turn * self.radius * np.array([-math.sin(h0), math.cos(h0)])
+        return centre - self.turn * self.radius * np.array([-math.sin(h), math.cos(h)]), h
+
+
+def path_pieces(points: np.ndarray, loop: bool, radius: float) -> list[_Piece]:
+    """The polyline ``points`` (K, 2) (closed when ``loop``) with every corner rounded by an
+    arc of ``radius`` (less where a segment is too short for it; none at the first point)."""
     p = np.asarray(points, float)
     if loop:
         p = np.vstack([p, p[:1]])
     seg = np.diff(p, axis=0)
     lengths = np.linalg.norm(seg, axis=1)
-    ends = np.cumsum(lengths)
+    heads = np.arctan2(seg[:, 1], seg[:, 0])
+    corners = range(1, len(seg))  # between segment i - 1 and i
+    turns = {i: math.remainder(heads[i] - heads[i - 1], math.tau) for i in corners}
+    cut = np.zeros(len(seg) + 1)  # tangent length taken off each end at corner i
+    radii = {}
+    for i, turn in turns.items():
+        tan = math.tan(abs(turn) / 2)
+        r = min(radius, 0.5 * min(lengths[i - 1], lengths[i]) / tan) if tan > 1e-12 else 0.0
+        radii[i], cut[i] = r, r * tan
+    pieces = []
+    for i in range(len(seg)):
+        u = seg[i] / lengths[i]
+        start = p[i] + cut[i] * u
+        pieces.append(_Piece(start, float(heads[i]), float(lengths[i] - cut[i] - cut[i + 1])))
+        if i + 1 in turns and radii[i + 1] > 0:
+            end = p[i + 1] - cut[i + 1] * u
+            turn = turns[i + 1]
+            pieces.append(_Piece(end, float(heads[i]), radii[i + 1] * abs(turn), radii[i + 1],
+                                 math.copysign(1.0, turn)))
+    return pieces
+
+
+def waypoint_state(points: np.ndarray, speed: float, loop: bool, t: float,
+                   turn_rate: float = math.inf) -> SubjectState:
+    """The state at time ``t`` of a subject walking the polyline ``points`` (K, 2) at
+    ``speed`` from its first point (round again when ``loop``: the last point joins the first;
+    else stopped at the last one, facing along the last segment). It rounds each corner on an
+    arc of radius speed / ``turn_rate`` (inf: turns on the spot), turning at that rate."""
+    pieces = path_pieces(points, loop, speed / turn_rate)
+    total = sum(piece.length for piece in pieces)
     s = speed * max(t, 0.0)
-    moving, lap = True, 0
+    moving = True
     if loop:
-        lap, s = divmod(s, ends[-1])
-    elif s >= ends[-1]:
-        s, moving = ends[-1], False
-    i = min(int(np.searchsorted(ends, s, side="right")), len(seg) - 1)
-    u = seg[i] / lengths[i]
-    pos = p[i + 1] - (ends[i] - s) * u
-    heading, rate = math.atan2(u[1], u[0]), 0.0
-    if i > 0 or lap > 0:
-        before = seg[i - 1]  # seg[-1] closes the loop
-        turn = math.remainder(heading - math.atan2(before[1], before[0]), math.tau)
-        left = abs(turn) - turn_rate * (s - (ends[i - 1] if i > 0 else 0.0)) / speed
-        if left > 0 and moving:
-            heading -= math.copysign(left, turn)
-            rate = math.copysign(turn_rate, turn)
+        s %= total
+    elif s >= total:
+        s, moving = total, False
+    for piece in pieces:
+        if s <= piece.length or piece is pieces[-1]:
+            break
+        s -= piece.length
+    pos, heading = piece.at(min(s, piece.length))
+    u = np.array([math.cos(heading), math.sin(heading)])
+    rate = piece.turn * speed / piece.radius if moving and piece.radius > 0 else 0.0
     return SubjectState(pos, speed * u if moving else np.zeros(2),
                         math.remainder(heading, math.tau), rate)
+
+
+def path_samples(points: np.ndarray, loop: bool, radius: float, spacing: float) -> np.ndarray:
+    """Points along the rounded path (one lap of a loop) at most ``spacing`` apart (S, 2)."""
+    out = []
+    for piece in path_pieces(points, loop, radius):
+        n = max(math.ceil(piece.length / spacing), 1)
+        out += [piece.at(s)[0] for s in np.linspace(0.0, piece.length, n + 1)]
+    return np.array(out)
 
 
 class SubjectMotion:

@@ -51,10 +51,19 @@ def test_waypoint_positions_by_hand():
     s = waypoint_state(points, 2.0, False, 1.0)
     assert s.position.tolist() == [12.0, 10.0] and s.velocity.tolist() == [2.0, 0.0]
     s = waypoint_state(points, 2.0, False, 3.0)  # 6 m: 4 along x, then 2 up y
-    assert s.position.tolist() == [14.0, 12.0] and s.velocity.tolist() == [0.0, 2.0]
+    assert s.position == pytest.approx([14.0, 12.0])
+    assert s.velocity == pytest.approx([0.0, 2.0], abs=1e-12)
     assert s.heading == pytest.approx(math.pi / 2)
-    s = waypoint_state(points, 2.0, False, 3.0, turn_rate=0.5)  # turning to face +y
-    assert s.position.tolist() == [14.0, 12.0] and s.heading == pytest.approx(0.5)
+    # rounded at 1 rad/s: radius 2 m, cut to 1.5 m (half the 3 m segment) so the arc runs
+    # from (12.5, 10) to (14, 11.5) round the centre (12.5, 11.5); halfway it faces 45 deg
+    half = (2.5 + 1.5 * math.pi / 4) / 2.0
+    s = waypoint_state(points, 2.0, False, half, turn_rate=1.0)
+    k = 1.5 / math.sqrt(2)
+    assert s.position == pytest.approx([12.5 + k, 11.5 - k])
+    assert s.heading == pytest.approx(math.pi / 4) and s.yaw_rate == pytest.approx(2.0 / 1.5)
+    assert s.velocity == pytest.approx([math.sqrt(2), math.sqrt(2)])
+    s = waypoint_state(points, 2.0, False, 1.0, turn_rate=1.0)
+    assert s.position.tolist() == [12.0, 10.0] and s.yaw_rate == 0.0  # before the arc
     s = waypoint_state(points, 2.0, False, 10.0)  # stopped at the end, facing +y
     assert s.position.tolist() == [14.0, 13.0] and s.velocity.tolist() == [0.0, 0.0]
     assert s.heading == pytest.approx(math.pi / 2)
@@ -67,12 +76,14 @@ def test_waypoint_positions_by_hand():
 
 
 def test_motion_follows_the_waypoints_step_by_step(paper):
-    scene = _with_path(paper, waypoints=((14.0, 10.0), (14.0, 13.0)), speed=2.0)
+    scene = _with_path(paper, waypoints=((14.0, 10.0), (14.0, 13.0)), speed=2.0,
+                       turn_rate_max=1e9)  # corners not rounded
     m = SubjectMotion(scene)
     m.reset()
-    positions = [m.advance(0.5).position.tolist() for _ in range(8)]
-    assert positions == [[11, 10], [12, 10], [13, 10], [14, 10], [14, 11], [14, 12], [14, 13],
-                         [14, 13]]
+    positions = [m.advance(0.5).position for _ in range(8)]
+    assert np.array(positions) == pytest.approx(np.array(
+        [[11, 10], [12, 10], [13, 10], [14, 10], [14, 11], [14, 12], [14, 13], [14, 13]]),
+        abs=1e-6)
 
 
 def test_random_walk_is_deterministic_under_its_seed_and_keeps_clear(paper):
@@ -99,7 +110,7 @@ def test_random_walk_is_deterministic_under_its_seed_and_keeps_clear(paper):
 
 def test_a_waypoint_path_through_a_box_is_refused_at_load(paper):
     box = paper.boxes[1]  # (17.2, 10) 0.7 m half
-    with pytest.raises(SceneError, match=r"subject.path.waypoints\[0\]: must keep "
+    with pytest.raises(SceneError, match=r"subject.path.waypoints: must keep "
                                          r"subject.path.margin = 1 m from the boxes"):
         _check(_with_path(paper, waypoints=((box.center[0] + 3.0, 10.0),)))
     _check(_with_path(paper, waypoints=((10.0, 16.0),)))  # clear
