@@ -29,6 +29,10 @@ rounded at the subject's turn rate."""
 LOOP_BOXES = (Box((10.0, 10.0), (1.5, 1.5, 1.5)), Box((10.0, -1.5), (1.0, 0.8, 2.0)),
               Box((21.5, 10.0), (0.8, 1.2, 1.8)))
 """Boxes inside the loop (between the subject and an orbiting camera) and outside it."""
+RUN_START = (10.0, 0.0)
+"""Where the running subject starts: the middle of the running loop's first side."""
+RUN_LOOP = ((20.0, 0.0), (20.0, 20.0), (0.0, 20.0), (0.0, 0.0))
+"""The running loop: a 20 m square 8 m inside the arena's edges."""
 FAST = (6.0, 6.0, 1.5)
 """The running scenes' velocity limit (m/s per axis)."""
 
@@ -52,9 +56,10 @@ def subjects() -> dict[str, tuple[SceneConfig, str]]:
                           "walking the square at 1.5 m/s around a box that comes between "
                           "(and two outside it)"),
         "running": (dataclasses.replace(
-            _subject(at_loop, waypoints=LOOP, speed=3.0, loop=True, turn_rate_max=0.6),
-            velocity_limit=FAST),
-            "running the square at 3 m/s, turning at 0.6 rad/s (velocity limit 6 m/s)"),
+            _subject(open_field, waypoints=RUN_LOOP, speed=3.0, loop=True, turn_rate_max=0.4),
+            target=dataclasses.replace(paper.target, position=RUN_START), velocity_limit=FAST),
+            "running a looped 20 m square at 3 m/s, turning at 0.4 rad/s (velocity limit "
+            "6 m/s)"),
         "turning": (_subject(open_field, kind="walk", speed=1.5, seed=3, turn_rate_max=0.4,
                              margin=7.0),
                     "a seeded random walk at 1.5 m/s turning up to 0.4 rad/s, 7 m from "
@@ -72,7 +77,9 @@ def _command(shot: str, scene: SceneConfig) -> ShotCommand:
         return ShotCommand(-6.0, 2.5, 1.5 if walking else 2.0)
     if shot == "chase":
         return ShotCommand(5.0, 2.5, 2.0, "chase")
-    return ShotCommand(4.0, 2.5, 1.5 if walking else 2.0, "flyby")
+    running = path is not None and path.speed == 3.0
+    return ShotCommand(4.0, 2.5, 1.5 if walking else 2.0, "flyby",
+                       (("end", 6.0),) if running else ())
 
 
 def _starts(shot: str, scene: SceneConfig) -> tuple[tuple[float, float], ...]:
@@ -80,12 +87,13 @@ def _starts(shot: str, scene: SceneConfig) -> tuple[tuple[float, float], ...]:
     for the Chase, near the pass's start for the Fly-by (all on one circle, as a scene's
     starts must be)."""
     c = scene.target.position
-    heading = 0.0 if scene.subject.path is None else math.degrees(
-        math.atan2(LOOP[0][1] - c[1], LOOP[0][0] - c[0]))
-    if scene.subject.path is not None and scene.subject.path.kind == "walk":
-        heading = scene.subject.path.heading_deg
+    path = scene.subject.path
+    heading = 0.0
+    if path is not None:
+        heading = path.heading_deg if path.kind == "walk" else math.degrees(
+            math.atan2(path.waypoints[0][1] - c[1], path.waypoints[0][0] - c[0]))
     if shot == "orbit":
-        return ring(c, 10.0, (heading + 180.0, heading + 250.0))
+        return ring(c, 8.0, (heading + 180.0, heading + 250.0))
     if shot == "chase":
         return ring(c, 6.0, (heading + 180.0, heading + 160.0))
     behind = math.degrees(math.atan2(-4.0, -10.0))  # (-10, -4) in the subject's frame

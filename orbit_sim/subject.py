@@ -36,10 +36,26 @@ class SubjectState:
     yaw_rate: float = 0.0
     """How fast ``heading`` turns (rad/s, > 0 counter-clockwise)."""
 
+    def positions(self, dt: np.ndarray) -> np.ndarray:
+        """Where it is ``dt`` (n,) seconds on at constant speed and turn rate (n, 2): straight
+        on at constant velocity when it does not turn, else along the circle it turns on."""
+        dt = np.asarray(dt, float)
+        w = self.yaw_rate
+        if w == 0.0:
+            return self.position + dt[:, None] * self.velocity
+        v = self.velocity
+        h = math.atan2(v[1], v[0])
+        r = math.hypot(v[0], v[1]) / w
+        return self.position + r * np.stack([np.sin(h + w * dt) - math.sin(h),
+                                             math.cos(h) - np.cos(h + w * dt)], axis=-1)
+
     def predict(self, dt: float) -> SubjectState:
-        """The state ``dt`` seconds on at constant velocity and turn rate (the teacher's
-        prediction: the position moves straight on, the heading keeps turning)."""
-        return SubjectState(self.position + dt * self.velocity, self.velocity,
+        """The state ``dt`` seconds on at constant speed and turn rate (the teacher's
+        prediction; at constant velocity when it does not turn)."""
+        c, s = math.cos(dt * self.yaw_rate), math.sin(dt * self.yaw_rate)
+        v = self.velocity
+        return SubjectState(self.positions(np.array([dt]))[0],
+                            np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]]),
                             self.heading + dt * self.yaw_rate, self.yaw_rate)
 
 

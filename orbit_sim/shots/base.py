@@ -31,8 +31,9 @@ class ShotReference:
         raise NotImplementedError
 
     def samples(self, t: float, subject: SubjectState, dt: float, n: int) -> np.ndarray:
-        """q_d at t, t + dt, ..., t + (n - 1) dt with the subject predicted at constant
-        velocity from ``subject`` (its state at ``t``), (n, 3): q_d(t) and the MPC's horizon."""
+        """q_d at t, t + dt, ..., t + (n - 1) dt with the subject predicted from ``subject``
+        (its state at ``t``) by :meth:`SubjectState.predict`, (n, 3): q_d(t) and the MPC's
+        horizon."""
         return np.array([self.position(t + k * dt, subject.predict(k * dt)) for k in range(n)])
 
     def yaw(self, t: float, subject: SubjectState) -> float:

@@ -64,12 +64,11 @@ class OrbitReference(ShotReference):
                          np.full_like(ang, self.altitude)], axis=-1)
 
     def samples(self, t: float, subject: SubjectState, dt: float, n: int) -> np.ndarray:
-        """q_d at t + k dt, k < n, around the subject predicted at constant velocity (one
-        vectorised evaluation: of a still subject, exactly the paper's circle)."""
+        """q_d at t + k dt, k < n, around the subject as predicted (one vectorised
+        evaluation: of a still subject, exactly the paper's circle)."""
         steps = dt * np.arange(n)
         ang = self.phase0 + self.omega * (t + steps)
-        c = (np.broadcast_to(self.center, (n, 2)) if self.fixed
-             else subject.position + steps[:, None] * subject.velocity)
+        c = np.broadcast_to(self.center, (n, 2)) if self.fixed else subject.positions(steps)
         return np.stack([c[:, 0] + self.radius * np.cos(ang),
                          c[:, 1] + self.radius * np.sin(ang),
                          np.full_like(ang, self.altitude)], axis=-1)
