@@ -30,5 +30,6 @@ def write_episode(result: EpisodeResult, env: OrbitEnv, label: str, out: Path) -
     """``metrics.json`` and ``trajectory.png`` of one episode into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    guides = [("subject", result.subject)] if env.subject.moving else []
     plot_trajectories(env.scene, [(label, result.positions)], out / "trajectory.png",
-                      title=f"{label} from {result.metrics['start']}")
+                      title=f"{label} from {result.metrics['start']}", guides=guides)

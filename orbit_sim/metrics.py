@@ -30,12 +30,19 @@ class EpisodeMetrics:
     z: list[float] = field(default_factory=list)
     clearance: list[float] = field(default_factory=list)
     positions: list[np.ndarray] = field(default_factory=list)
+    subject: list[np.ndarray] = field(default_factory=list)
+    """The subject's x, y at every step (the start's too)."""
+    reference: list[np.ndarray] = field(default_factory=list)
+    """q_d at every step (the start's too)."""
     collisions: int = 0
 
     def add(self, info: dict[str, Any]) -> None:
         """Record one step's info (from reset, it only records the start position)."""
         gt = info["ground_truth"]
         self.positions.append(np.array(gt.q))
+        if gt.target is not None and gt.q_d is not None:
+            self.subject.append(np.array(gt.target[:2]))
+            self.reference.append(np.array(gt.q_d))
         if gt.step == 0:
             return
         self.rewards.append(info["reward_no_smooth"])

@@ -28,9 +28,10 @@ def draw_scene(ax: plt.Axes, scene: SceneConfig, spheres: bool = True) -> None:
                                 label="MPC bounding spheres at orbit altitude" if i == 0 else None))
     t = scene.target
     ax.add_patch(Circle(t.position, max(t.radius, 0.35), color=t.color, zorder=5, label="target"))
-    c = scene.orbit_center
-    ax.add_patch(Circle(c, abs(scene.orbit.radius), fill=False, ls="--", color="tab:green",
-                        label="reference orbit"))
+    if scene.orbit.shot == "orbit" and scene.subject.path is None:
+        c = scene.orbit_center
+        ax.add_patch(Circle(c, abs(scene.orbit.radius), fill=False, ls="--", color="tab:green",
+                            label="reference orbit"))
     starts = np.array(scene.starts)
     ax.scatter(starts[:, 0], starts[:, 1], marker="^", color="k", zorder=6, label="starts")
     x0, x1, y0, y1, _ = scene.arena
@@ -42,10 +43,14 @@ def draw_scene(ax: plt.Axes, scene: SceneConfig, spheres: bool = True) -> None:
 
 
 def plot_trajectories(scene: SceneConfig, paths: Sequence[tuple[str, np.ndarray]], out: Path,
-                      title: str = "") -> Path:
-    """Save a top-down view with each (label, (N, 3) positions) path drawn over the scene."""
+                      title: str = "", guides: Sequence[tuple[str, np.ndarray]] = ()) -> Path:
+    """Save a top-down view with each (label, (N, 2 or 3) positions) path drawn over the
+    scene, and each of ``guides`` (the subject's path, a reference) thin and dashed."""
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     draw_scene(ax, scene)
+    for label, p in guides:
+        p = np.asarray(p)
+        ax.plot(p[:, 0], p[:, 1], lw=1.0, ls="--", label=label)
     for label, p in paths:
         p = np.asarray(p)
         ax.plot(p[:, 0], p[:, 1], lw=1.8, label=label)

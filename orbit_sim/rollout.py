@@ -62,6 +62,10 @@ class EpisodeResult:
     metrics: dict[str, Any]
     positions: np.ndarray
     step_ms: list[float] = field(default_factory=list)
+    subject: np.ndarray | None = None
+    """The subject's x, y per step (N, 2), where the env knows it."""
+    reference: np.ndarray | None = None
+    """The reference q_d per step (N, 3), where the env knows it."""
 
 
 def run_episode(env: OrbitEnv, controller: Controller | Teacher, start: tuple[float, float],
@@ -93,4 +97,5 @@ def run_episode(env: OrbitEnv, controller: Controller | Teacher, start: tuple[fl
     if isinstance(controller, SafetyFilter):
         summary.update(controller.episode_metrics())
     summary["start"] = list(start)
-    return EpisodeResult(summary, np.array(metrics.positions), step_ms)
+    return EpisodeResult(summary, np.array(metrics.positions), step_ms,
+                         np.array(metrics.subject), np.array(metrics.reference))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,6 +31,8 @@ from orbit_sim.shots.chase import ChaseReference
 from orbit_sim.shots.flyby import FlybyReference
 from orbit_sim.shots.orbit import OrbitReference
 from orbit_sim.subject import SubjectMotion, SubjectState, still, waypoint_state
+
+SHOTS_DIR = Path(__file__).resolve().parents[1] / "orbit_sim" / "scenes" / "shots"
 
 
 @pytest.fixture(scope="module")
@@ -284,3 +287,73 @@ def test_a_still_subject_is_never_moved(paper):
     finally:
         env.close()
     assert still((1.0, 2.0)).predict(5.0).position.tolist() == [1.0, 2.0]
+
+
+# --- the shot suites, the metrics and the mix --------------------------------------------------
+
+def test_shot_suite_files_are_what_the_command_writes(tmp_path):
+    from orbit_sim.shot_suite import SHOT_SUITES, shot_suites, write_shot_suites
+
+    write_shot_suites(tmp_path)
+    committed = sorted(str(p.relative_to(SHOTS_DIR)) for p in SHOTS_DIR.rglob("*.toml"))
+    assert committed == sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*.toml"))
+    for name in committed:
+        assert (SHOTS_DIR / name).read_text() == (tmp_path / name).read_text(), name
+    suites = shot_suites()
+    assert tuple(suites) == SHOT_SUITES
+    for shot, scenes in suites.items():
+        assert {s.orbit.shot for s, _ in scenes.values()} == {shot}
+        speeds = {None if s.subject.path is None else s.subject.path.speed
+                  for s, _ in scenes.values()}
+        assert {None, 1.5, 3.0} <= speeds  # still, walking, running
+        assert any(s.boxes and s.subject.path for s, _ in scenes.values())  # boxes between
+
+
+def test_shot_metrics_by_hand(paper):
+    from orbit_sim.ground_truth import GroundTruth
+    from orbit_sim.metrics import EpisodeMetrics
+
+    m = EpisodeMetrics(paper.with_shot(radius=5.0, shot="chase"))
+
+    def info(step, tracking, distance):
+        gt = GroundTruth(np.array([0.0, 0.0, 2.5]), 0.0, np.zeros(3), np.zeros((0, 4)),
+                         np.zeros((10, 3)), step=step, target=np.array([1.0, 2.0, 0.9]),
+                         q_d=np.zeros(3))
+        return {"ground_truth": gt, "radial_error": distance, "altitude_error": 0.0,
+                "tracking_error": tracking, "visible": True, "clearance": 1.0,
+                "reward_no_smooth": 1.0, "collision": False,
+                "terms": {"orbit": 1.0, "altitude": 0.0, "obstacle": 0.0, "occlusion": 1.0,
+                          "smoothness": 1.0}}
+
+    for step, (tracking, distance) in enumerate([(9.0, 9.0), (4.0, 0.5), (0.6, 0.3),
+                                                 (0.8, -0.4)]):
+        m.add(info(step, tracking, distance))
+    s = m.summary()
+    assert s["shot"] == "chase"
+    assert s["shot_phase_start_step"] == 2  # the first step within 1 m of q_d
+    assert s["tracking_rmse_m"] == pytest.approx(math.sqrt((0.36 + 0.64) / 2))
+    assert s["distance_rmse_m"] == pytest.approx(math.sqrt((0.09 + 0.16) / 2))
+    assert m.subject[0].tolist() == [1.0, 2.0]
+
+
+def test_the_mix_draws_every_shot_with_its_example(paper):
+    from orbit_sim.shots import SHOTS
+    from orbit_sim.shots.base import ShotMix
+
+    mix = ShotMix(paper)
+    rng = np.random.default_rng(0)
+    drawn = {mix(rng).orbit.shot for _ in range(30)}
+    assert drawn == set(SHOTS)
+
+
+def test_orbit_eval_takes_the_shot_type_and_its_parameters():
+    from orbit_cli.main import build_parser, shot_overrides
+
+    args = build_parser().parse_args(["eval", "--shot", "flyby", "--radius", "4",
+                                      "--shot-param", "start=-6", "--shot-param", "end=6"])
+    assert shot_overrides(args) == {"radius": 4.0, "altitude": None, "speed": None,
+                                    "direction": None, "shot": "flyby",
+                                    "params": (("start", -6.0), ("end", 6.0))}
+    scene = load_scene("paper", calibrated=False).with_shot(**shot_overrides(args))
+    assert scene.orbit.shot == "flyby" and dict(scene.orbit.params) == {"start": -6.0,
+                                                                       "end": 6.0}
