@@ -4,6 +4,9 @@ For step k it joins, by exact stamp ``t_k`` (int ns), the odometry (q; yaw = bas
 the camera heading; a_prev = the odom twist, the world velocity executed into step k), the
 reference horizon (q_ref) and the step info (episode and step index). The bounding spheres
 come from the latched obstacles of the episode, stamped with its first step ``t_k - k * T``.
+When the scene's subject moves (``[subject.path]``), each step also joins the subject's
+pose (``ground_truth/target``) and twist (``ground_truth/target_twist``): its sphere is moved
+there and predicted at that velocity over the horizon, as in :class:`OrbitEnv`'s ground truth.
 Arrival order does not matter; a complete step is solved once, and the warm start is dropped
 at every new episode. A step published again (lockstep re-publication: the sim got no command)
 is not solved again, but its answer is re-sent on ``/teacher/cmd_vel`` (and, flying, on
@@ -31,13 +34,14 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Twist, TwistStamped
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from visualization_msgs.msg import MarkerArray
 
 from orbit_mpc.config import MPCConfig
 from orbit_mpc.teacher import MPCTeacher, teacher_config
 from orbit_msgs_py import codecs
+from orbit_msgs_py.contract import ODOM_FRAME
 from orbit_msgs_py.runtime import (
     NodeStartError,
     OrbitNode,
@@ -93,8 +97,14 @@ class TeacherNode(OrbitNode):
         self.contract_subscription("reference_path", self.on_path)
         self.contract_subscription("step_info", self.on_info)
         self.contract_subscription("obstacles", self.on_obstacles)
+        self.moving = scene.subject.path is not None
+        """The scene's subject moves: each step also joins its pose and twist."""
+        if self.moving:
+            self.contract_subscription("target", self.on_target)
+            self.contract_subscription("target_twist", self.on_target_twist)
 
-        self.steps = StampJoin(("odom", "path", "info"), MAX_PENDING)
+        self.steps = StampJoin(("odom", "path", "info")
+                               + (("target", "twist") if self.moving else ()), MAX_PENDING)
         self.spheres: OrderedDict[int, np.ndarray] = OrderedDict()
         self.answer: TwistStamped | None = None
         self.cmd_answer: Twist | None = None
@@ -114,6 +124,12 @@ class TeacherNode(OrbitNode):
 
     def on_info(self, msg: DiagnosticArray) -> None:
         self.add(msg, "info", codecs.decode_step_info)
+
+    def on_target(self, msg: PoseStamped) -> None:
+        self.add(msg, "target", lambda m: codecs.decode_pose_stamped(m)[0])
+
+    def on_target_twist(self, msg: TwistStamped) -> None:
+        self.add(msg, "twist", lambda m: codecs.decode_twist_stamped(m, ODOM_FRAME))
 
     def on_obstacles(self, msg: MarkerArray) -> None:
         """Keep the spheres of the last few episodes, keyed by their first step's stamp."""
@@ -168,8 +184,13 @@ class TeacherNode(OrbitNode):
             self.teacher.reset()
             self.episode = info["episode"]
         odom = parts["odom"]
+        velocity = None
+        if self.moving:  # the subject's sphere (the last) where it is now, moving on
+            spheres, velocity = spheres.copy(), np.zeros((len(spheres), 3))
+            spheres[-1, :3], velocity[-1] = parts["target"], parts["twist"]
         gt = GroundTruth(q=odom.position, yaw=odom.yaw, a_prev=odom.velocity, spheres=spheres,
-                         q_ref=parts["path"].positions, step=int(info["step"]))
+                         q_ref=parts["path"].positions, step=int(info["step"]),
+                         sphere_velocity=velocity)
         t0 = time.perf_counter()
         action = self.teacher.act(gt)
         self.answer = codecs.encode_twist_stamped(action, ns)

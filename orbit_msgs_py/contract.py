@@ -191,6 +191,7 @@ TOPICS: dict[str, TopicSpec] = {
         ("tf", "/tf", TFMessage, TF_QOS),
         ("tf_static", "/tf_static", TFMessage, TF_STATIC_QOS),
         ("target", "ground_truth/target", PoseStamped, RELIABLE_QOS),
+        ("target_twist", "ground_truth/target_twist", TwistStamped, RELIABLE_QOS),
         ("obstacles", "ground_truth/obstacles", MarkerArray, LATCHED_QOS),
         ("reference", "orbit/reference", PoseStamped, RELIABLE_QOS),
         ("reference_path", "orbit/reference_path", Path, RELIABLE_QOS),

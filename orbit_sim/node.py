@@ -72,7 +72,7 @@ from std_srvs.srv import Trigger
 
 from orbit_mpc.frames import world_to_base
 from orbit_msgs_py import codecs
-from orbit_msgs_py.contract import STEP_INFO_ACTION, STEP_INFO_SHOT, TOPICS
+from orbit_msgs_py.contract import ODOM_FRAME, STEP_INFO_ACTION, STEP_INFO_SHOT, TOPICS
 from orbit_msgs_py.frames import PinholeCamera, odom_transform, static_transforms
 from orbit_msgs_py.runtime import (
     ACK_TIMEOUT_S,
@@ -181,7 +181,8 @@ class SimNode(OrbitNode):
         self.pubs = {role: self.contract_publisher(role)
                      for role in ("clock", "image", "camera_info", "scan", "odom", "tf",
                                   "target", "obstacles", "reference", "reference_path",
-                                  "reward", "step_info")}
+                                  "reward", "step_info")
+                     + (("target_twist",) if self.env.subject.moving else ())}
         cam = self.env.scene.camera
         self.camera = PinholeCamera(cam.size, cam.size, cam.fov_deg)
         self.tf_static_pub = self.contract_publisher("tf_static")
@@ -272,7 +273,8 @@ class SimNode(OrbitNode):
             if self.env.reference is not None and not self.episode_over:
                 self.env.set_shot(cmd)
             else:
-                self.env.base_scene.with_shot(cmd.radius, cmd.altitude, cmd.speed)
+                self.env.base_scene.with_shot(cmd.radius, cmd.altitude, cmd.speed,
+                                              shot=cmd.shot, params=cmd.params)
         except SceneError as exc:
             self.rejected_shots += 1
             self.get_logger().warn(f"shot command dropped ({self.rejected_shots} so far): {exc}",
@@ -462,7 +464,7 @@ class SimNode(OrbitNode):
         0)."""
         gt = info["ground_truth"]
         ns = self.offset_ns + gt.step * self.step_ns
-        target = gt.target
+        target, subject = gt.target, self.env.subject.state
         heading = math.atan2(target[1] - gt.q_d[1], target[0] - gt.q_d[0])
         lo, hi = self.env.obstacles.lo, self.env.obstacles.hi
         boxes = np.hstack([(lo + hi) / 2, (hi - lo) / 2, np.zeros((len(lo), 1))])
@@ -481,7 +483,9 @@ class SimNode(OrbitNode):
         msgs = [
             ("clock", lambda: codecs.encode_clock(ns)),
             ("obstacles", lambda: codecs.encode_obstacles(boxes, gt.spheres, ns)),
-            ("target", lambda: codecs.encode_pose_stamped(target, 0.0, ns)),
+            ("target", lambda: codecs.encode_pose_stamped(target, subject.heading, ns)),
+            ("target_twist", lambda: codecs.encode_twist_stamped(
+                gt.target_velocity, ns, subject.yaw_rate, frame_id=ODOM_FRAME)),
             ("reference", lambda: codecs.encode_pose_stamped(gt.q_d, heading, ns)),
             ("reference_path", lambda: codecs.encode_reference_path(gt.q_ref, ns,
                                                                      step_ns=self.step_ns)),
@@ -495,6 +499,8 @@ class SimNode(OrbitNode):
             ("image", lambda: codecs.encode_image(obs["image"], ns)),
         ]
         skip = {"reward"} if reward is None else set()
+        if not self.env.subject.moving:
+            skip.add("target_twist")
         if gt.step != 0:
             skip.add("obstacles")
         return ns, [(role, make) for role, make in msgs if role not in skip]
