@@ -253,12 +253,26 @@ def cmd_experiment_general(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment_shots(args: argparse.Namespace) -> int:
+    from orbit_trainer.shots import ShotsConfig, run
+
+    cfg = ShotsConfig(seeds=tuple(args.seeds), episodes=args.episodes, per_shot=args.per_shot,
+                      runs=args.runs or ShotsConfig.runs, out=args.out or ShotsConfig.out,
+                      jobs=args.jobs, **ddpg_options(args, ShotsConfig))
+    result = run(cfg, train=not args.report_only)
+    print(json.dumps({"runs": {r["run"]: r["targets"] for r in result["runs"]},
+                      "out": cfg.out}))
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from orbit_trainer.config import ExperimentConfig
     from orbit_trainer.experiment import report, run_trainings
 
     if args.name == "general":
         return cmd_experiment_general(args)
+    if args.name == "shots":
+        return cmd_experiment_shots(args)
     cfg = ExperimentConfig(scene=args.scene, seeds=tuple(args.seeds),
                            distilled_episodes=args.distilled_episodes,
                            baseline_episodes=args.baseline_episodes,
@@ -523,9 +537,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     from orbit_trainer.config import ExperimentConfig
 
-    x = sub.add_parser("experiment", help="the paper's experiments (paper) or the general "
-                       "policy on the dev suite (general), over seeds")
-    x.add_argument("name", choices=["paper", "general"])
+    x = sub.add_parser("experiment", help="the paper's experiments (paper), the general "
+                       "policy on the dev suite (general) or the shot policies on the shot "
+                       "suites (shots), over seeds")
+    x.add_argument("name", choices=["paper", "general", "shots"])
     x.add_argument("--scene", default=ExperimentConfig.scene)
     x.add_argument("--seeds", type=int, nargs="+", default=list(ExperimentConfig.seeds))
     x.add_argument("--distilled-episodes", type=int, default=ExperimentConfig.distilled_episodes)
@@ -551,6 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--suite", default=GeneralConfig.suite, help="general: the dev suite")
     x.add_argument("--suite-every", type=int, default=GeneralConfig.suite_every,
                    help="general: dev-suite evaluation period of the runs (episodes)")
+    x.add_argument("--per-shot", action="store_true",
+                   help="shots: one policy per shot and seed instead of one for all shots")
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)
     x.add_argument("--distill-lambda", type=float,
                    help=f"λ of eq. 7 for the distilled runs (paper: "
