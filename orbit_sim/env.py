@@ -17,7 +17,10 @@ declares. ``info["ground_truth"]`` is the full state s_t the teacher uses
 ``info["action"]`` (after a step) is the base_link command executed, as :meth:`sanitize`
 clamped it.
 
-The shot is the scene's ``[orbit]`` table, or ``reset(options={"shot": ShotCommand})``; a
+The subject moves along the scene's ``[subject.path]`` (if any) every step, after the UAV
+(:mod:`orbit_sim.subject`). The shot, of any registered type (:mod:`orbit_sim.shots`: its
+reference, relative to the subject, and its tracking term), is the scene's ``[orbit]`` table,
+or ``reset(options={"shot": ShotCommand})``; a
 ``scene_sampler`` draws it with the scene. :meth:`set_shot` starts a new shot mid-episode from
 where the UAV is: the reference restarts at its bearing, the shot clock and the shot lag reset.
 """
@@ -41,7 +44,7 @@ from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.rewards import reward_terms
 from orbit_sim.scene import SceneConfig, SceneError, load_scene
-from orbit_sim.shots import ShotReference, get_shot
+from orbit_sim.shots import Shot, ShotReference, get_shot
 from orbit_sim.shots.orbit import OrbitReference
 from orbit_sim.subject import SubjectMotion, SubjectState
 from orbit_sim.tracker import make_tracker
@@ -70,7 +73,7 @@ def shot_of(scene: SceneConfig) -> ShotCommand:
 
 
 class OrbitEnv(gym.Env):
-    """Fly the Orbit shot around a still target from 84x84 RGB images."""
+    """Fly a shot (the Orbit by default) around the subject from 84x84 RGB images."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 2.5}
 
@@ -95,6 +98,8 @@ class OrbitEnv(gym.Env):
         self.tracker = make_tracker(self.scene.camera, self.scene.dt)
         self._use_scene(self.scene)
         self.reference: ShotReference | None = None
+        self.shot_type: Shot | None = None
+        """The module of the shot being flown (:mod:`orbit_sim.shots`)."""
         self.progress: ShotProgress | None = None
         """The onboard shot-lag estimate of the current shot."""
         self.q = np.zeros(3)

@@ -293,8 +293,9 @@ class SceneConfig:
                   shot: str | None = None, params: tuple[tuple[str, float], ...] | None = None,
                   ) -> SceneConfig:
         """This scene flying another shot: the ``[orbit]`` table is the default, each given
-        field overrides it (``shot``, the type, and its ``params`` too); the result is
-        validated (:class:`SceneError` names the field).
+        field overrides it (``shot``, the type, and its ``params`` too: another type without
+        ``params`` takes its defaults); the result is validated (:class:`SceneError` names the
+        field).
 
         ``radius`` is signed as in PX4 (> 0 clockwise); ``direction`` (``cw`` or ``ccw``), when
         given, sets the sign of the (given or default) radius instead.
@@ -309,7 +310,8 @@ class SceneConfig:
         shot = dataclasses.replace(
             o, radius=r, altitude=o.altitude if altitude is None else float(altitude),
             speed=o.speed if speed is None else float(speed),
-            shot=o.shot if shot is None else shot, params=o.params if params is None else params)
+            shot=o.shot if shot is None else shot,
+            params=(o.params if shot in (None, o.shot) else ()) if params is None else params)
         scene = dataclasses.replace(self, orbit=shot)
         validate(scene)
         return scene
