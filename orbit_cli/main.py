@@ -60,11 +60,13 @@ def add_shot_type_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def shot_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """The ``with_shot`` keyword arguments given on the command line."""
+    """The ``with_shot`` keyword arguments given on the command line (the shot type and its
+    parameters only when given)."""
     out = {k: getattr(args, k) for k in ("radius", "altitude", "speed", "direction")}
-    if hasattr(args, "shot_param"):
+    if getattr(args, "shot", None) is not None:
         out["shot"] = args.shot
-        out["params"] = None if args.shot_param is None else tuple(args.shot_param)
+    if getattr(args, "shot_param", None) is not None:
+        out["params"] = tuple(args.shot_param)
     return out
 
 

@@ -66,7 +66,8 @@ def suite_scenes(folder: Path, max_steps: int | None = None, appearance: str | N
 
 def _episode(env: OrbitEnv, controller: Controller, start: tuple[float, float], seed: int,
              bar: Any) -> dict[str, Any]:
-    m = run_episode(env, controller, start, seed=seed, progress=bar).metrics
+    m = {**run_episode(env, controller, start, seed=seed, progress=bar).metrics,
+         "shot": env.scene.orbit.shot}
     if bar is not None:  # an early end leaves steps of the bar's total unflown
         bar.update(env.scene.max_steps - m["steps"])
     return {"start": list(start), "seed": seed, "mean_reward": m["mean_reward"],
@@ -99,14 +100,15 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 SHOT_METRICS = ("shot", "tracking_rmse_m", "distance_rmse_m", "min_clearance_m",
-                "mean_cosine_smoothness", "controller_ms_median")
+                "mean_cosine_smoothness")
 """Per-episode metrics of the shot family (:mod:`orbit_sim.metrics`) the suite keeps."""
 
 
 def shot_aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     """The shot metrics of some episodes (of reports that hold them): RMS of the tracking and
-    distance RMSEs over the episodes that reached the shot, the least clearance, the mean
-    smoothness and the median of the episodes' median controller time."""
+    distance RMSEs over the episodes that reached the shot, the least clearance and the mean
+    smoothness (no times: an episode's figures are deterministic, the reference's cache
+    holds them)."""
     if not all("tracking_rmse_m" in e for e in episodes):
         return {}
     return {"shots": sorted({e["shot"] for e in episodes}),
@@ -115,8 +117,6 @@ def shot_aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
             "shot_not_reached": sum(e["tracking_rmse_m"] is None for e in episodes),
             "min_clearance_m": min(e["min_clearance_m"] for e in episodes),
             "mean_cosine_smoothness": float(np.mean([e["mean_cosine_smoothness"]
-                                                     for e in episodes])),
-            "controller_ms_median": float(np.median([e["controller_ms_median"]
                                                      for e in episodes]))}
 
 
@@ -225,15 +225,14 @@ def shot_table(report: dict[str, Any]) -> str:
     """The shot metrics of the report's controller as a Markdown table, a row per scene and
     one for the whole suite."""
     head = ("| scene | shot | tracking RMSE (m) | distance RMSE (m) | not reached | visible | "
-            "min clearance (m) | smoothness | collisions | controller median (ms) |")
+            "min clearance (m) | smoothness | collisions |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for name, r in [*report["scenes"].items(), ("**all**", report)]:
         lines.append(
             f"| {name} | {', '.join(r['shots'])} | {fmt_or_dash(r['tracking_rmse_m'], '.2f')} | "
             f"{fmt_or_dash(r['distance_rmse_m'], '.2f')} | {r['shot_not_reached']} | "
             f"{r['visible_share']:.2f} | {r['min_clearance_m']:.2f} | "
-            f"{r['mean_cosine_smoothness']:.3f} | {r['collisions']} | "
-            f"{r['controller_ms_median']:.2f} |")
+            f"{r['mean_cosine_smoothness']:.3f} | {r['collisions']} |")
     return "\n".join(lines)
 
 

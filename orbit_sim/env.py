@@ -259,9 +259,10 @@ class OrbitEnv(gym.Env):
         self.yaw, _ = self.tracker.update(self.yaw, self._obs)
         self.progress.update(self.yaw)
         self.q = q_new
-        if self.subject.moving:
+        if self.subject.moving:  # a subject walking into the UAV is a collision too
             self._move_subject(self.subject.advance(s.dt))
             self._distance = float(self.obstacles.distance(self.q[None])[0])
+            collided = collided or self._distance <= s.uav_radius
         self.steps += 1
         a_prev, self.a_prev = self.a_prev, a_world
         obs, info = self._observe(a_prev, a_world, clamped)

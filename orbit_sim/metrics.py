@@ -81,7 +81,6 @@ class EpisodeMetrics:
             "altitude_rmse_m": rmse(alt[start:]),
             "altitude_in_band_share": float(np.mean((z > band.z_min) & (z < band.z_max)))
             if z.size else 0.0,
-            "shot": self.scene.orbit.shot,
             "shot_phase_start_step": shot_start + 1 if close.size else None,
             "tracking_rmse_m": rmse(tracking[shot_start:]),
             "distance_rmse_m": rmse(radial[shot_start:]),

@@ -737,6 +737,11 @@ def scene_to_toml(scene: SceneConfig, header: str = "") -> str:
     data = scene.to_dict()
     data.pop("calibration")
     tables = {k: data.pop(k) for k in ("target", "orbit", "camera", "lidar", "reward")}
+    orbit = tables["orbit"]  # an Orbit's file stays as before the shot types
+    if orbit["shot"] == "orbit":
+        del orbit["shot"]
+    if not orbit["params"]:
+        del orbit["params"]
     look = data.pop("appearance")
     if look is not None:
         tables["appearance"] = look

@@ -62,6 +62,7 @@ def test_contract_topics_types_and_qos():
         "/tf": "tf2_msgs/msg/TFMessage",
         "/tf_static": "tf2_msgs/msg/TFMessage",
         "ground_truth/target": "geometry_msgs/msg/PoseStamped",
+        "ground_truth/target_twist": "geometry_msgs/msg/TwistStamped",
         "ground_truth/obstacles": "visualization_msgs/msg/MarkerArray",
         "orbit/reference": "geometry_msgs/msg/PoseStamped",
         "orbit/reference_path": "nav_msgs/msg/Path",

@@ -87,7 +87,7 @@ def test_a_shot_defined_here_is_flown_by_the_env_and_the_mpc(dronie):
     m = result.metrics
     assert gt_q_d == pytest.approx([4.0, 10.0, 2.0])  # 6 m west of the subject at 2 m
     assert teacher.mpc.stats["failures"] == teacher.mpc.stats["fallbacks"] == 0
-    assert m["shot"] == "dronie" and m["collisions"] == 0
+    assert m["collisions"] == 0
     assert m["tracking_rmse_m"] < 0.3
     end = result.positions[-1]
     assert end[0] < 4.0 - 0.8 * 30 * 0.4 + 1.0 and end[2] > 3.5  # it receded and climbed

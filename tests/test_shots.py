@@ -329,7 +329,6 @@ def test_shot_metrics_by_hand(paper):
                                                  (0.8, -0.4)]):
         m.add(info(step, tracking, distance))
     s = m.summary()
-    assert s["shot"] == "chase"
     assert s["shot_phase_start_step"] == 2  # the first step within 1 m of q_d
     assert s["tracking_rmse_m"] == pytest.approx(math.sqrt((0.36 + 0.64) / 2))
     assert s["distance_rmse_m"] == pytest.approx(math.sqrt((0.09 + 0.16) / 2))

@@ -63,7 +63,7 @@ def test_the_graph_chases_a_walking_subject_like_in_process(tmp_path: Path, proc
     np.testing.assert_allclose(graph["positions"], np.array(metrics.positions), atol=1e-6)
     for key in ("mean_reward", "tracking_rmse_m", "visible_share", "collisions"):
         assert graph[key] == pytest.approx(metrics.summary()[key], rel=1e-6, abs=1e-9), key
-    assert graph["shot"] == "chase" and graph["tracking_rmse_m"] < 0.6
+    assert graph["tracking_rmse_m"] < 0.6
     first = graph["first_stamp_ns"]
     sent = {(codecs.stamp_ns(m) - first) // STEP_NS: codecs.decode_twist_stamped(m, ODOM_FRAME)
             for _, m in twists}
