@@ -256,11 +256,13 @@ def cmd_experiment_general(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment_shots(args: argparse.Namespace) -> int:
+    from orbit_trainer.general import GeneralConfig
     from orbit_trainer.shots import ShotsConfig, run
 
     cfg = ShotsConfig(seeds=tuple(args.seeds), episodes=args.episodes, per_shot=args.per_shot,
                       runs=args.runs or ShotsConfig.runs, out=args.out or ShotsConfig.out,
-                      jobs=args.jobs, **ddpg_options(args, ShotsConfig))
+                      jobs=args.jobs,
+                      settings=GeneralConfig(**ddpg_options(args, GeneralConfig)))
     result = run(cfg, train=not args.report_only)
     print(json.dumps({"runs": {r["run"]: r["targets"] for r in result["runs"]},
                       "out": cfg.out}))

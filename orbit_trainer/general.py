@@ -223,17 +223,22 @@ class GeneralConfig:
         """The ``orbit train`` arguments of a run with ``inputs`` (beyond scene, episodes,
         seed and out, which :func:`run_trainings` adds)."""
         c = self.curve()
-        return ("--scenes", "random", "--inputs", ",".join(inputs),
+        return ("--scenes", "random", *self.train_args(inputs),
+                "--suite", c.suite, "--suite-every", str(c.every), "--suite-cache", c.cache,
+                "--suite-seed", str(c.seed),
+                *(("--suite-max-steps", str(c.max_steps)) if c.max_steps else ()))
+
+    def train_args(self, inputs: tuple[str, ...]) -> tuple[str, ...]:
+        """The inputs, DDPG settings and evaluation and checkpoint periods as ``orbit train``
+        arguments (what ``orbit experiment shots`` shares)."""
+        return ("--inputs", ",".join(inputs),
                 "--distill-lambda", f"{self.distill_lambda:g}",
                 "--updates-per-step", str(self.updates_per_step),
                 "--ou-sigma", f"{self.ou_sigma:g}",
                 *(("--normalise-q",) if self.normalise_q else ()),
                 "--learning-starts", str(self.learning_starts),
                 "--eval-every", str(self.eval_every),
-                "--checkpoint-every", str(self.checkpoint_every),
-                "--suite", c.suite, "--suite-every", str(c.every), "--suite-cache", c.cache,
-                "--suite-seed", str(c.seed),
-                *(("--suite-max-steps", str(c.max_steps)) if c.max_steps else ()))
+                "--checkpoint-every", str(self.checkpoint_every))
 
     def specs(self) -> list[RunSpec]:
         """Every run, seed by seed: the main variant, then the image-only one."""

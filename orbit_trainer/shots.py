@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import platform
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,13 @@ from orbit_policy.controller import PolicyController
 from orbit_sim.shot_suite import SHOT_SUITES
 from orbit_trainer.config import RunSpec, integer
 from orbit_trainer.experiment import run_trainings
-from orbit_trainer.general import SuiteCurveConfig, episodes_done, mpc_reference, pending
+from orbit_trainer.general import (
+    GeneralConfig,
+    SuiteCurveConfig,
+    episodes_done,
+    mpc_reference,
+    pending,
+)
 
 MIX = "mix"
 """The variant of one policy for every shot."""
@@ -37,7 +43,7 @@ radius RMSE of the Orbit around the walking subject."""
 @dataclass(frozen=True)
 class ShotsConfig:
     """What ``orbit experiment shots`` runs (the DDPG settings of ``orbit experiment
-    general``'s runs: a starting point, not tuned on the shots)."""
+    general``'s runs by default: a starting point, not tuned on the shots)."""
 
     seeds: tuple[int, ...] = (0, 1, 2)
     """Training seeds."""
@@ -48,22 +54,9 @@ class ShotsConfig:
     scene: str = "orbit_sim/scenes/shots/orbit/walking.toml"
     """Training scene of the shared policy (its shot drawn from the mix each episode); a
     per-shot run trains in the scene of the same name in its shot's suite."""
-    inputs: tuple[str, ...] = ("image", "shot", "shot_lag", "altitude")
-    """Policy inputs (PolicyConfig.inputs)."""
-    distill_lambda: float = 5.0
-    """λ of eq. 7."""
-    updates_per_step: int = 4
-    """Minibatch updates per environment step."""
-    ou_sigma: float = 0.05
-    """Ornstein-Uhlenbeck noise scale (normalised action units)."""
-    normalise_q: bool = True
-    """TD3+BC normalisation of the -Q term."""
-    learning_starts: int = 250
-    """Environment steps before the first update."""
-    eval_every: int = 25
-    """Period of the runs' own evaluations (eval.csv), in episodes."""
-    checkpoint_every: int = 5
-    """Checkpoint period of the runs (episodes)."""
+    settings: GeneralConfig = field(default_factory=GeneralConfig)
+    """The runs' inputs, DDPG settings and evaluation and checkpoint periods: those of
+    ``orbit experiment general`` unless given (its other fields are not used)."""
     suites: str = "orbit_sim/scenes/shots"
     """The folder of the shot suites, one folder per shot."""
     suite_seed: int = 0
@@ -94,14 +87,7 @@ class ShotsConfig:
     def args(self, variant: str) -> tuple[str, ...]:
         """The ``orbit train`` arguments of a variant's runs (beyond scene, episodes, seed
         and out, which :func:`run_trainings` adds)."""
-        return ("--shot", variant, "--inputs", ",".join(self.inputs),
-                "--distill-lambda", f"{self.distill_lambda:g}",
-                "--updates-per-step", str(self.updates_per_step),
-                "--ou-sigma", f"{self.ou_sigma:g}",
-                *(("--normalise-q",) if self.normalise_q else ()),
-                "--learning-starts", str(self.learning_starts),
-                "--eval-every", str(self.eval_every),
-                "--checkpoint-every", str(self.checkpoint_every))
+        return ("--shot", variant, *self.settings.train_args(self.settings.inputs))
 
     def specs(self) -> list[RunSpec]:
         """Every run, seed by seed; a per-shot run's ``--scene`` (its suite's scene of the

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from orbit_sim.scene import load_scene, scene_to_toml
 from orbit_sim.shot_suite import SHOT_SUITES
+from orbit_trainer.general import GeneralConfig
 from orbit_trainer.shots import MIX, ShotsConfig, run
 
 SUITES = Path(__file__).resolve().parents[1] / "orbit_sim" / "scenes" / "shots"
@@ -26,8 +27,9 @@ def test_a_tiny_shots_experiment_trains_the_mix_and_judges_it_on_every_suite(tmp
     for shot in SHOT_SUITES:
         _tiny(SUITES / shot / "walking.toml", suites / shot / "walking.toml", 3)
     train = _tiny(SUITES / "orbit" / "walking.toml", tmp_path / "train.toml", 4)
-    cfg = ShotsConfig(seeds=(0,), episodes=2, scene=str(train), learning_starts=2,
-                      eval_every=1, checkpoint_every=1, suites=str(suites),
+    settings = GeneralConfig(learning_starts=2, eval_every=1, checkpoint_every=1)
+    cfg = ShotsConfig(seeds=(0,), episodes=2, scene=str(train), settings=settings,
+                      suites=str(suites),
                       runs=str(tmp_path / "runs"), out=str(tmp_path / "out"), jobs=1)
     result = run(cfg)
     (row,) = result["runs"]
