@@ -537,8 +537,8 @@ def _check_shot(scene: SceneConfig) -> None:
         shot = get_shot(o.shot)
         problem = shot.problem(ShotCommand(o.radius, o.altitude, o.speed, o.shot, o.params),
                                scene)
-    except (KeyError, ValueError) as exc:
-        raise SceneError(f"orbit.shot: {str(exc)[:200]}") from None
+    except (KeyError, ValueError) as exc:  # a KeyError's str() quotes its message
+        raise SceneError(f"orbit.shot: {str(exc.args[0])[:200]}") from None
     if problem:
         raise SceneError(f"orbit.{problem}")
 
