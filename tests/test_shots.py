@@ -153,6 +153,14 @@ def test_orbit_follows_a_moving_subject():
                                             10.0 + 6 * math.sin(0.5 * k), 2.5])
 
 
+def test_orbit_samples_of_a_still_subject_are_the_papers_circle_bit_for_bit():
+    """What keeps a still subject's rewards and trajectories identical to before the shots."""
+    ref = OrbitReference(np.array([10.0, 10.0]), 6.0, 2.5, -1.0 / 3.0, 2.1)
+    t = 7.6
+    assert np.array_equal(ref.samples(t, still((10.0, 10.0)), 0.4, 11),
+                          ref.position(t + 0.4 * np.arange(11)))
+
+
 def test_chase_point_and_approach_by_hand(paper):
     cmd = ShotCommand(5.0, 2.5, 2.0, "chase", (("angle_deg", 90.0),))
     subject = SubjectState(np.array([10.0, 10.0]), np.array([0.0, 1.5]), math.pi / 2)
