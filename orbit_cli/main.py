@@ -9,7 +9,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -42,9 +42,32 @@ def add_shot_arguments(p: argparse.ArgumentParser) -> None:
                    help="sets the sign of the radius (seen from above)")
 
 
-def shot_overrides(args: argparse.Namespace) -> dict[str, float | str | None]:
-    """The ``with_shot`` keyword arguments given on the command line."""
-    return {k: getattr(args, k) for k in ("radius", "altitude", "speed", "direction")}
+def _shot_param(text: str) -> tuple[str, float]:
+    name, _, value = text.partition("=")
+    try:
+        return name.strip(), float(value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"--shot-param takes name=value, got {text!r}") from e
+
+
+def add_shot_type_arguments(p: argparse.ArgumentParser) -> None:
+    """``--shot TYPE --shot-param name=value``: the shot type and its further parameters
+    (docs/shots.md: what radius, altitude and speed mean for each)."""
+    p.add_argument("--shot", help="shot type: orbit, chase, flyby or another registered one "
+                                  "(default: the scene's)")
+    p.add_argument("--shot-param", type=_shot_param, action="append", metavar="NAME=VALUE",
+                   help="a further parameter of the shot type (repeatable)")
+
+
+def shot_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``with_shot`` keyword arguments given on the command line (the shot type and its
+    parameters only when given)."""
+    out = {k: getattr(args, k) for k in ("radius", "altitude", "speed", "direction")}
+    if getattr(args, "shot", None) is not None:
+        out["shot"] = args.shot
+    if getattr(args, "shot_param", None) is not None:
+        out["params"] = tuple(args.shot_param)
+    return out
 
 
 def train_inputs(args: argparse.Namespace) -> tuple[str, ...] | None:
@@ -135,6 +158,11 @@ def cmd_scenes(args: argparse.Namespace) -> int:
         paths = write_dev_suite(Path(args.out), visual_suite(),
                                 "`orbit scenes visual-suite` (orbit_sim/visual_suite.py)")
         print(json.dumps({"wrote": [str(p) for p in paths]}))
+        return 0
+    if args.action == "shot-suites":
+        from orbit_sim.shot_suite import write_shot_suites
+
+        print(json.dumps({"wrote": [str(p) for p in write_shot_suites(Path(args.out))]}))
         return 0
     if args.seed is None:
         print("orbit scenes generate: --seed is required", file=sys.stderr)
@@ -229,12 +257,28 @@ def cmd_experiment_general(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment_shots(args: argparse.Namespace) -> int:
+    from orbit_trainer.general import GeneralConfig
+    from orbit_trainer.shots import ShotsConfig, run
+
+    cfg = ShotsConfig(seeds=tuple(args.seeds), episodes=args.episodes, per_shot=args.per_shot,
+                      runs=args.runs or ShotsConfig.runs, out=args.out or ShotsConfig.out,
+                      jobs=args.jobs,
+                      settings=GeneralConfig(**ddpg_options(args, GeneralConfig)))
+    result = run(cfg, train=not args.report_only)
+    print(json.dumps({"runs": {r["run"]: r["targets"] for r in result["runs"]},
+                      "out": cfg.out}))
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     from orbit_trainer.config import ExperimentConfig
     from orbit_trainer.experiment import report, run_trainings
 
     if args.name == "general":
         return cmd_experiment_general(args)
+    if args.name == "shots":
+        return cmd_experiment_shots(args)
     cfg = ExperimentConfig(scene=args.scene, seeds=tuple(args.seeds),
                            distilled_episodes=args.distilled_episodes,
                            baseline_episodes=args.baseline_episodes,
@@ -396,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="reset seed (with --suite: of each scene's first episode)")
     e.add_argument("--out", default="out/eval")
     add_shot_arguments(e)
+    add_shot_type_arguments(e)
     e.add_argument("--suite", metavar="DIR",
                    help="every start of every scene file in DIR, and the MPC on the same "
                         "episodes; writes suite.json and suite.md to --out")
@@ -427,6 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--random-appearance", action="store_true", default=None,
                    help="with --scenes random: a random look per scene too (docs/visual.md)")
     add_shot_arguments(t)
+    t.add_argument("--shot", help="shot type of the training episodes (orbit_sim.shots), or "
+                                  "mix: each episode draws one, with its example command")
     t.add_argument("--episodes", type=int)
     t.add_argument("--seed", type=int)
     t.add_argument("--out", help="run directory (resumed if present)")
@@ -498,9 +545,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     from orbit_trainer.config import ExperimentConfig
 
-    x = sub.add_parser("experiment", help="the paper's experiments (paper) or the general "
-                       "policy on the dev suite (general), over seeds")
-    x.add_argument("name", choices=["paper", "general"])
+    x = sub.add_parser("experiment", help="the paper's experiments (paper), the general "
+                       "policy on the dev suite (general) or the shot policies on the shot "
+                       "suites (shots), over seeds")
+    x.add_argument("name", choices=["paper", "general", "shots"])
     x.add_argument("--scene", default=ExperimentConfig.scene)
     x.add_argument("--seeds", type=int, nargs="+", default=list(ExperimentConfig.seeds))
     x.add_argument("--distilled-episodes", type=int, default=ExperimentConfig.distilled_episodes)
@@ -526,6 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--suite", default=GeneralConfig.suite, help="general: the dev suite")
     x.add_argument("--suite-every", type=int, default=GeneralConfig.suite_every,
                    help="general: dev-suite evaluation period of the runs (episodes)")
+    x.add_argument("--per-shot", action="store_true",
+                   help="shots: one policy per shot and seed instead of one for all shots")
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)
     x.add_argument("--distill-lambda", type=float,
                    help=f"λ of eq. 7 for the distilled runs (paper: "
@@ -589,10 +639,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_calibrate)
 
     sc = sub.add_parser("scenes", help="write a generated scene file, or the dev suite's files")
-    sc.add_argument("action", choices=["generate", "suite", "visual-suite"])
+    sc.add_argument("action", choices=["generate", "suite", "visual-suite", "shot-suites"])
     sc.add_argument("--seed", type=int, help="generate: the generator's seed")
     sc.add_argument("--out", required=True,
-                    help="generate: scene file to write (.toml); suite, visual-suite: its folder")
+                    help="generate: scene file to write (.toml); suite, visual-suite: its folder; "
+                         "shot-suites: the folder of one folder per shot")
     sc.set_defaults(func=cmd_scenes)
 
     la = sub.add_parser("launch", help="start a node graph from a profile (one process per node)")
@@ -607,6 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sh = sub.add_parser("shot", help="command the shot of a running graph (latched /orbit/shot)")
     add_shot_arguments(sh)
+    add_shot_type_arguments(sh)
     shot.add_arguments(sh)
     sh.set_defaults(func=shot.run)
 

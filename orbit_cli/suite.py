@@ -66,12 +66,14 @@ def suite_scenes(folder: Path, max_steps: int | None = None, appearance: str | N
 
 def _episode(env: OrbitEnv, controller: Controller, start: tuple[float, float], seed: int,
              bar: Any) -> dict[str, Any]:
-    m = run_episode(env, controller, start, seed=seed, progress=bar).metrics
+    m = {**run_episode(env, controller, start, seed=seed, progress=bar).metrics,
+         "shot": env.scene.orbit.shot}
     if bar is not None:  # an early end leaves steps of the bar's total unflown
         bar.update(env.scene.max_steps - m["steps"])
     return {"start": list(start), "seed": seed, "mean_reward": m["mean_reward"],
             "visible_share": m["visible_share"], "radius_rmse_m": m["radius_rmse_m"],
             "altitude_rmse_m": m["altitude_rmse_m"], "collisions": m["collisions"],
+            **{k: m[k] for k in SHOT_METRICS},
             "early_end": m["steps"] < env.scene.max_steps, "steps": m["steps"],
             **{k: m[k] for k in SHIELD_METRICS if k in m}}
 
@@ -90,10 +92,32 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
             "radius_rmse_m": _rms([e["radius_rmse_m"] for e in episodes]),
             "altitude_rmse_m": _rms([e["altitude_rmse_m"] for e in episodes]),
             "orbit_not_reached": sum(e["radius_rmse_m"] is None for e in episodes),
+            **shot_aggregate(episodes),
             "collisions": int(sum(e["collisions"] for e in episodes)),
             "early_ends": int(sum(e["early_end"] for e in episodes)),
             **{k: float(np.mean([e[k] for e in episodes])) for k in SHIELD_METRICS
                if all(k in e for e in episodes)}}
+
+
+SHOT_METRICS = ("shot", "tracking_rmse_m", "distance_rmse_m", "min_clearance_m",
+                "mean_cosine_smoothness")
+"""Per-episode metrics of the shot family (:mod:`orbit_sim.metrics`) the suite keeps."""
+
+
+def shot_aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """The shot metrics of some episodes (of reports that hold them): RMS of the tracking and
+    distance RMSEs over the episodes that reached the shot, the least clearance and the mean
+    smoothness (no times: an episode's figures are deterministic, the reference's cache
+    holds them)."""
+    if not all("tracking_rmse_m" in e for e in episodes):
+        return {}
+    return {"shots": sorted({e["shot"] for e in episodes}),
+            "tracking_rmse_m": _rms([e["tracking_rmse_m"] for e in episodes]),
+            "distance_rmse_m": _rms([e["distance_rmse_m"] for e in episodes]),
+            "shot_not_reached": sum(e["tracking_rmse_m"] is None for e in episodes),
+            "min_clearance_m": min(e["min_clearance_m"] for e in episodes),
+            "mean_cosine_smoothness": float(np.mean([e["mean_cosine_smoothness"]
+                                                     for e in episodes]))}
 
 
 def _ratio(ours: float, mpc: float) -> float | None:
@@ -197,10 +221,28 @@ def suite_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def shot_table(report: dict[str, Any]) -> str:
+    """The shot metrics of the report's controller as a Markdown table, a row per scene and
+    one for the whole suite."""
+    head = ("| scene | shot | tracking RMSE (m) | distance RMSE (m) | not reached | visible | "
+            "min clearance (m) | smoothness | collisions |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, r in [*report["scenes"].items(), ("**all**", report)]:
+        lines.append(
+            f"| {name} | {', '.join(r['shots'])} | {fmt_or_dash(r['tracking_rmse_m'], '.2f')} | "
+            f"{fmt_or_dash(r['distance_rmse_m'], '.2f')} | {r['shot_not_reached']} | "
+            f"{r['visible_share']:.2f} | {r['min_clearance_m']:.2f} | "
+            f"{r['mean_cosine_smoothness']:.3f} | {r['collisions']} |")
+    return "\n".join(lines)
+
+
 def write_suite(report: dict[str, Any], out: Path) -> str:
-    """``suite.json`` and ``suite.md`` (the table) into ``out``; returns the table."""
+    """``suite.json`` and ``suite.md`` (the table, and the shot metrics' when the report
+    holds them) into ``out``; returns the table."""
     out.mkdir(parents=True, exist_ok=True)
     table = suite_table(report)
+    if "tracking_rmse_m" in report:
+        table += f"\n\nShot metrics of {report['controller']}:\n\n{shot_table(report)}"
     (out / "suite.json").write_text(json.dumps(report, indent=2) + "\n")
     preset = report.get("appearance")
     under = f" under appearance {preset}" if preset else ""

@@ -195,6 +195,7 @@ TOPICS: dict[str, TopicSpec] = {
         ("tf", TFMessage, TF_QOS),
         ("tf_static", TFMessage, TF_STATIC_QOS),
         ("target", PoseStamped, RELIABLE_QOS),
+        ("target_twist", TwistStamped, RELIABLE_QOS),
         ("obstacles", MarkerArray, LATCHED_QOS),
         ("reference", PoseStamped, RELIABLE_QOS),
         ("reference_path", Path, RELIABLE_QOS),

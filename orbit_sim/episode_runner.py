@@ -102,7 +102,8 @@ class EpisodeRunner:
         """SceneError when the scene cannot fly ``config.shot``."""
         if config.shot is not None:
             env.base_scene.with_shot(config.shot.radius, config.shot.altitude,
-                                     config.shot.speed)
+                                     config.shot.speed, shot=config.shot.shot,
+                                     params=config.shot.params)
         self.env = env
         self.config = config
         self.step_ns = sec_to_ns(env.scene.dt)
@@ -189,7 +190,8 @@ class EpisodeRunner:
         if self.env.reference is not None and not self.episode_over:
             self.env.set_shot(cmd)
         else:
-            self.env.base_scene.with_shot(cmd.radius, cmd.altitude, cmd.speed)
+            self.env.base_scene.with_shot(cmd.radius, cmd.altitude, cmd.speed, shot=cmd.shot,
+                                          params=cmd.params)
         self.shot = cmd
         return True
 

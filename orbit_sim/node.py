@@ -205,7 +205,8 @@ class SimNode(OrbitNode):
         self.pubs = {role: self.contract_publisher(role)
                      for role in ("clock", "image", "camera_info", "scan", "odom", "tf",
                                   "target", "obstacles", "reference", "reference_path",
-                                  "reward", "step_info")}
+                                  "reward", "step_info")
+                     + (("target_twist",) if self.env.subject.moving else ())}
         cam = self.env.scene.camera
         self.camera = PinholeCamera(cam.size, cam.size, cam.fov_deg)
         self.tf_static_pub = self.contract_publisher("tf_static")
@@ -432,12 +433,15 @@ class SimNode(OrbitNode):
         """The messages of one step as (role, encoder), in publish order (image last), every
         frame id under ``frame_prefix``."""
         ns, gt, prefix = step.ns, step.ground_truth, self.frame_prefix
+        subject = self.env.subject.state
         odom, base, optical, lidar = (prefix + frame for frame in (
             ODOM_FRAME, BASE_FRAME, CAMERA_OPTICAL_FRAME, LIDAR_FRAME))
         msgs = [
             ("clock", lambda: codecs.encode_clock(ns)),
             ("obstacles", lambda: codecs.encode_obstacles(*step.obstacles, ns, odom)),
-            ("target", lambda: codecs.encode_pose_stamped(gt.target, 0.0, ns, odom)),
+            ("target", lambda: codecs.encode_pose_stamped(gt.target, subject.heading, ns, odom)),
+            ("target_twist", lambda: codecs.encode_twist_stamped(
+                gt.target_velocity, ns, subject.yaw_rate, frame_id=odom)),
             ("reference", lambda: codecs.encode_pose_stamped(gt.q_d, step.heading, ns, odom)),
             ("reference_path", lambda: codecs.encode_reference_path(
                 gt.q_ref, ns, step_ns=self.runner.step_ns, frame_id=odom)),
@@ -453,6 +457,8 @@ class SimNode(OrbitNode):
             ("image", lambda: codecs.encode_image(step.image, ns, optical)),
         ]
         skip = {"reward"} if step.reward_terms is None else set()
+        if not self.env.subject.moving:
+            skip.add("target_twist")
         if step.obstacles is None:
             skip.add("obstacles")
         return [(role, make) for role, make in msgs if role not in skip]

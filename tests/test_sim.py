@@ -22,7 +22,6 @@ from orbit_sim.env import OrbitEnv
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.metrics import EpisodeMetrics
-from orbit_sim.reference import OrbitReference
 from orbit_sim.rewards import (
     RewardTerms,
     altitude_reward,
@@ -40,6 +39,7 @@ from orbit_sim.scene import (
     load_scene,
     scene_from_dict,
 )
+from orbit_sim.shots.orbit import OrbitReference
 from orbit_sim.tracker import YawTracker
 from orbit_sim.world import World
 
@@ -306,6 +306,7 @@ def test_eval_metrics_on_a_hand_made_episode(scene):
         gt = GroundTruth(np.array([0.0, 0.0, z]), 0.0, np.zeros(3), np.zeros((0, 4)),
                          np.zeros((10, 3)), step=step)
         return {"ground_truth": gt, "radial_error": radial, "altitude_error": z - 2.5,
+                "tracking_error": abs(radial),
                 "visible": visible, "clearance": clearance, "reward_no_smooth": reward,
                 "collision": False, "terms": {"orbit": 1.0, "altitude": 0.0, "obstacle": 0.0,
                                               "occlusion": 1.0, "smoothness": smooth}}
