@@ -42,6 +42,7 @@ from orbit_mpc.config import MPCConfig
 from orbit_mpc.teacher import MPCTeacher, teacher_config
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import ODOM_FRAME
+from orbit_msgs_py.names import BASE_FRAME
 from orbit_msgs_py.runtime import (
     NodeStartError,
     OrbitNode,
@@ -85,6 +86,7 @@ class TeacherNode(OrbitNode):
         high = self.param("action_high", list(scene.velocity_limit),
                           "clip of the base_link action (m/s)")
         self.fly = self.param("fly", False, "also publish the action on /cmd_vel")
+        self.base_frame = self.frame_prefix_param() + BASE_FRAME
         self.log_every = self.param("log_every", 50, "log solve statistics every N steps",
                                     dynamic=Settable("log_every", low=0))
         self.teacher = MPCTeacher(cfg, action_high=tuple(high))
@@ -193,7 +195,7 @@ class TeacherNode(OrbitNode):
                          sphere_velocity=velocity)
         t0 = time.perf_counter()
         action = self.teacher.act(gt)
-        self.answer = codecs.encode_twist_stamped(action, ns)
+        self.answer = codecs.encode_twist_stamped(action, ns, frame_id=self.base_frame)
         self.cmd_answer = codecs.encode_twist(action)
         self.resend()
         self.report(ns, 1e3 * (time.perf_counter() - t0))

@@ -55,6 +55,7 @@ from rclpy.timer import Timer
 
 from orbit_msgs_py.codecs import time_from_ns
 from orbit_msgs_py.contract import TOPICS
+from orbit_msgs_py.frames import frame_prefix, is_frame_prefix
 from orbit_msgs_py.validate import clip_text
 
 SPIN_TIMEOUT_S = 0.1
@@ -138,6 +139,18 @@ class OrbitNode(Node):
         if dynamic is not None:
             self._dynamic[name] = (default, dynamic)
         return value
+
+    def frame_prefix_param(self) -> str:
+        """Declare the read-only ``frame_prefix`` and return it: the prefix of every frame id
+        the node publishes, by default from its namespace (:func:`frames.frame_prefix`);
+        NodeStartError when consumers would not accept it."""
+        prefix = self.param("frame_prefix", frame_prefix(self.get_namespace()),
+                            "prefix of every frame id published ('' in the root namespace, "
+                            "else the namespace without its leading / plus /: drone1/base_link)")
+        if not is_frame_prefix(prefix):
+            raise NodeStartError(f"parameter frame_prefix: {prefix!r} must be '' or end in '/', "
+                                 "without a leading '/' (e.g. drone1/)")
+        return prefix
 
     def _check_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Refuse a set of a dynamic parameter that cannot be coerced or is below its

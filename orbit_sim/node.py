@@ -83,8 +83,6 @@ from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import TOPICS
 from orbit_msgs_py.frames import (
     PinholeCamera,
-    frame_prefix,
-    is_frame_prefix,
     odom_transform,
     static_transforms,
 )
@@ -180,15 +178,9 @@ class SimNode(OrbitNode):
         self.wait_cmd = self.param("wait_for_command", False,
                                    "realtime: also wait for a /cmd_vel publisher before step 0")
         self.cmd_input = self.param("cmd_input", "twist", f"command input, one of {CMD_INPUTS}")
-        self.frame_prefix = self.param("frame_prefix", frame_prefix(self.get_namespace()),
-                                       "prefix of every frame id published ('' in the root "
-                                       "namespace, else the namespace without its leading / "
-                                       "plus /: drone1/base_link)")
+        self.frame_prefix = self.frame_prefix_param()
         if self.mode not in MODES:
             raise NodeStartError(f"parameter mode: {self.mode!r} is not one of {MODES}")
-        if not is_frame_prefix(self.frame_prefix):
-            raise NodeStartError(f"parameter frame_prefix: {self.frame_prefix!r} must be '' or "
-                                 "end in '/', without a leading '/' (e.g. drone1/)")
         if self.wait_subs < 0 or self.wait_timeout_s < 0:
             raise NodeStartError("parameters wait_for_subscribers and wait_timeout must be >= 0")
         config = EpisodeConfig(seed=self.seed, start=start, shot=shot, max_steps=max_steps,

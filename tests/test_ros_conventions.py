@@ -252,12 +252,14 @@ def test_two_namespaced_teacher_graphs_share_a_domain_without_cross_talk(
         images = [m.message for m in reader.messages(topics=["/drone1/camera/image_raw"])]
         frames = {t: {m.message.header.frame_id for m in reader.messages(topics=[t])}
                   for t in ("/drone1/camera/image_raw", "/drone1/camera/camera_info",
-                            "/drone1/scan", "/drone1/ground_truth/target")}
+                            "/drone1/scan", "/drone1/ground_truth/target",
+                            "/drone1/teacher/cmd_vel")}
         odom = [m.message for m in reader.messages(topics=["/drone1/odom"])]
     assert frames == {"/drone1/camera/image_raw": {f"drone1/{CAMERA_OPTICAL_FRAME}"},
                       "/drone1/camera/camera_info": {f"drone1/{CAMERA_OPTICAL_FRAME}"},
                       "/drone1/scan": {f"drone1/{LIDAR_FRAME}"},
-                      "/drone1/ground_truth/target": {f"drone1/{ODOM_FRAME}"}}
+                      "/drone1/ground_truth/target": {f"drone1/{ODOM_FRAME}"},
+                      "/drone1/teacher/cmd_vel": {f"drone1/{BASE_FRAME}"}}
     assert {(m.header.frame_id, m.child_frame_id) for m in odom} == {
         (f"drone1/{ODOM_FRAME}", f"drone1/{BASE_FRAME}")}
     # /tf is global: the bag of /drone1 holds both drones' odom -> base_link, told apart by
