@@ -12,7 +12,7 @@ TF2 := $(VENV)/.tf2_msgs-stamp
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install $(PIP_FLAGS) -e '.[workstation,dev]'
+	$(PY) -m pip install $(PIP_FLAGS) -e '.[workstation,dev,scale]'
 	touch $(STAMP)
 
 # No tf2_msgs wheel exists: build it with the rosidl generators of the wheels (docs/graph.md).

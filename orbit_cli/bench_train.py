@@ -33,8 +33,7 @@ def loop_rate(steps: int = 300, threads: int = 1, scene: str = "paper") -> dict[
             if row["updates_per_s"] > 0:
                 update_s += n / row["updates_per_s"]
         wall = time.perf_counter() - t0
-        trainer.env.close()
-        trainer.eval_env.close()
+        trainer.close()
     return {"loop_steps_per_s": collected / wall, "loop_updates_per_s": updates / wall,
             "collect_ms_per_step": 1e3 * (wall - update_s) / collected,
             "update_ms": 1e3 * update_s / max(updates, 1)}

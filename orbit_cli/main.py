@@ -174,15 +174,17 @@ def train_flags(args: argparse.Namespace) -> dict[str, dict[str, object]]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from orbit_trainer.config import ConfigError, build_configs, load_config_file
-    from orbit_trainer.loop import Trainer
+    from orbit_trainer.config import ConfigError, ScaleConfig, build_configs, load_config_file
+    from orbit_trainer.loop import make_trainer
 
     try:
         configs = build_configs(load_config_file(args.config) if args.config else {},
                                 train_flags(args))
+        scale = ScaleConfig(actors=args.actors, ray_address=args.ray_address,
+                            device=args.device, broadcast_every=args.broadcast_every)
     except ValueError as exc:
         raise ConfigError(f"orbit train: {exc}") from None
-    trainer = Trainer(configs["train"], configs["ddpg"], configs["policy"])
+    trainer = make_trainer(configs["train"], configs["ddpg"], configs["policy"], scale)
     if args.from_bag:
         code = bag.prefill_trainer(trainer, args.from_bag,
                                    require_mpc=not configs["ddpg"].baseline)
@@ -487,6 +489,19 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--config", metavar="FILE",
                    help="JSON or YAML shaped like a run's config.json ({train: {...}, ddpg: "
                         "{...}, policy: {...}}); the options given here override it")
+    from orbit_trainer.config import DEVICES, ScaleConfig
+
+    t.add_argument("--actors", type=int, default=ScaleConfig.actors, metavar="N",
+                   help="collect with N rollout actors on Ray (pip install '.[scale]'); 0 "
+                        "(default): the single process, without Ray")
+    t.add_argument("--ray-address", default=ScaleConfig.ray_address, metavar="ADDR",
+                   help="with --actors: join this Ray cluster (default: a local instance)")
+    t.add_argument("--broadcast-every", type=int, default=ScaleConfig.broadcast_every,
+                   metavar="K", help="with --actors: learner updates between two weight "
+                                     "broadcasts to the actors")
+    t.add_argument("--device", choices=DEVICES, default=ScaleConfig.device,
+                   help="device of the learner (nets, minibatches, updates); actors act on "
+                        "the CPU")
     t.add_argument("--from-bag", nargs="+", default=[], metavar="PATH",
                    help="pre-fill the replay buffer from recorded runs (rosbag2 directories "
                         "or .mcap files; fresh runs only)")

@@ -234,6 +234,40 @@ class TrainConfig:
         return _from_dict(cls, d)
 
 
+DEVICES = ("cpu", "cuda")
+"""Where ``orbit train``'s learner runs (ScaleConfig.device)."""
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """How ``orbit train`` spreads a run over processes (orbit_trainer.actors): not part of the
+    run's config.json, so a run may resume with another number of actors or device."""
+
+    actors: int = 0
+    """Rollout actors on Ray; 0: the single-process loop, which never imports Ray."""
+    ray_address: str | None = None
+    """Address of a running Ray cluster to join (``ray.init(address=...)``); None starts a
+    local instance."""
+    device: str = "cpu"
+    """Device of the learner (nets, minibatches, updates); the actors act on the CPU."""
+    broadcast_every: int = 10
+    """Learner updates between two weight broadcasts to the actors (``ray.put``)."""
+    chunk_steps: int = 20
+    """Env steps an actor collects per call at most (an episode's end cuts a chunk short);
+    each call carries the latest broadcast weights."""
+    max_restarts: int = 3
+    """Times Ray restarts each dead actor (its partial episode is dropped and counted);
+    one more death stops the run (its last checkpoint resumes it)."""
+
+    def __post_init__(self) -> None:
+        integer("actors", self.actors, 0)
+        for name in ("broadcast_every", "chunk_steps"):
+            integer(name, getattr(self, name), 1)
+        integer("max_restarts", self.max_restarts, 0)
+        if self.device not in DEVICES:
+            raise ValueError(f"device must be one of {DEVICES}, got {self.device!r}")
+
+
 def config_sections() -> dict[str, type]:
     """The sections of a run's configuration and their dataclasses (config.json's keys)."""
     from orbit_policy.config import PolicyConfig

@@ -27,7 +27,7 @@ import logging
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -51,7 +51,7 @@ from orbit_sim.rewards import TERMS
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import SceneConfig, load_scene
 from orbit_trainer.buffer import ReplayBuffer
-from orbit_trainer.config import ConfigError, DDPGConfig, TrainConfig
+from orbit_trainer.config import ConfigError, DDPGConfig, ScaleConfig, TrainConfig
 from orbit_trainer.ddpg import DDPGAgent
 from orbit_trainer.guard import TransitionGuard, health_counters
 
@@ -199,22 +199,100 @@ def load_buffer(path: Path, policy: PolicyConfig) -> ReplayBuffer:
 
 
 def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_steps: int,
-                 ) -> dict[str, float] | None:
-    """The updates after the ``env_steps``-th stored step: ``updates_per_step`` minibatch
+                 device: str | torch.device = "cpu") -> dict[str, float] | None:
+    """The updates after the ``env_steps``-th collected step: ``updates_per_step`` minibatch
     updates every ``train_every`` steps once the buffer holds ``max(learning_starts,
-    batch_size)`` transitions; the last losses (None if no update ran or every one was
-    skipped)."""
+    batch_size)`` transitions, on minibatches moved to ``device``; the last losses (None if
+    no update ran or every one was skipped)."""
     if len(buffer) < max(ddpg.learning_starts, ddpg.batch_size) or env_steps % ddpg.train_every:
         return None
     out: dict[str, float] = {}
     for _ in range(ddpg.updates_per_step):
         if agent.recurrent:
             batch = buffer.sample_sequences(ddpg.batch_size, ddpg.seq_len, ddpg.burn_in,
-                                            from_start=ddpg.from_start)
+                                            device, from_start=ddpg.from_start)
         else:
-            batch = buffer.sample(ddpg.batch_size)
+            batch = buffer.sample(ddpg.batch_size, device)
         out = agent.update(batch) or out  # {}: skipped, non-finite
     return out or None
+
+
+def collection_env(cfg: TrainConfig, scene: SceneConfig) -> tuple[OrbitEnv, MPCTeacher]:
+    """The training env of a run (``scene`` fixed, or a generated scene per episode) and its
+    MPC teacher."""
+    if cfg.scenes == "random":
+        gen = GeneratorConfig()
+        return (OrbitEnv(scene, scene_sampler=SceneSampler(gen)),
+                MPCTeacher.for_scene(scene, n_spheres=gen.max_boxes + 1))
+    return OrbitEnv(scene), MPCTeacher.for_scene(scene)
+
+
+class Step(NamedTuple):
+    """One collected transition of Algorithm 1, in ``TransitionGuard.store``'s order."""
+
+    obs: Observation  # o_t
+    action: np.ndarray  # a_t = mu(o_t) + N_t, executed
+    mpc_action: np.ndarray  # a_MPC(s_t)
+    reward: float  # r_t
+    next_obs: Observation  # o_{t+1}
+    terminated: bool
+    truncated: bool
+
+
+def collect_step(agent: DDPGAgent, teacher: MPCTeacher, env: OrbitEnv, obs: Observation,
+                 info: dict[str, Any]) -> tuple[Step, dict[str, Any]]:
+    """Act from ``obs`` with the noisy actor, label the state of ``info`` with the teacher and
+    step ``env``; the transition and the new step's info."""
+    action = agent.act(obs)  # a_t = mu(o_t) + N_t
+    a_mpc = teacher.act(info["ground_truth"])  # a_MPC from the full state s_t
+    next_obs, reward, terminated, truncated, info = env.step(action)
+    return Step(obs, action, a_mpc, reward, next_obs, terminated, truncated), info
+
+
+class EpisodeStats:
+    """What an episode's log row says about its steps (reward terms, visibility, the end)."""
+
+    def __init__(self) -> None:
+        self.sums = dict.fromkeys(TERMS, 0.0)
+        self.ret = self.ret_no_smooth = 0.0
+        self.visible = self.steps = 0
+        self.collision = self.terminated = False
+
+    def add(self, step: Step, info: dict[str, Any]) -> None:
+        """Count ``step`` and the env's ``info`` after it."""
+        for k in TERMS:
+            self.sums[k] += info["terms"][k]
+        self.ret += step.reward
+        self.ret_no_smooth += info["reward_no_smooth"]
+        self.visible += int(info["visible"])
+        self.steps += 1
+        self.collision, self.terminated = bool(info["collision"]), bool(step.terminated)
+
+    def row(self) -> dict[str, Any]:
+        """The episode's columns of episodes.csv."""
+        n = self.steps
+        return {"steps": n, "return": self.ret, "return_no_smooth": self.ret_no_smooth,
+                "mean_reward": self.ret_no_smooth / n,
+                **{f"mean_{k}": v / n for k, v in self.sums.items()},
+                "visible_share": self.visible / n, "collision": int(self.collision),
+                "terminated": int(self.terminated)}
+
+
+class LossLog:
+    """The losses of the updates between two log rows, averaged per key."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, list[float]] = {k: [] for k in LOSS_KEYS}
+
+    def add(self, losses: dict[str, float] | None) -> None:
+        """Record one round's losses (None: no update ran)."""
+        if losses:
+            for k in LOSS_KEYS:
+                self.values[k].append(losses[k])
+
+    def means(self) -> dict[str, float]:
+        """Key -> mean (NaN when no update ran)."""
+        return {k: float(np.mean(v)) if v else float("nan") for k, v in self.values.items()}
 
 
 HPARAM_METRICS = ("eval/score", "train/mean_reward")
@@ -285,22 +363,29 @@ class CsvLog:
 
 
 class Trainer:
-    """Owns the env, the teacher, the agent and the buffer of one run; resumable."""
+    """Owns the env, the teacher, the agent and the buffer of one run; resumable.
 
-    def __init__(self, cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig) -> None:
+    ``device`` holds the learner (nets, minibatches, updates). A subclass that collects
+    elsewhere (orbit_trainer.actors) sets ``collects_locally`` False and overrides
+    :meth:`run_episode`; everything else (resume, logs, evaluation, checkpoints) is shared.
+    """
+
+    collects_locally = True
+    """Build the training env and the MPC teacher in this process."""
+
+    def __init__(self, cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig,
+                 device: str = "cpu") -> None:
         self.cfg, self.ddpg, self.policy = cfg, ddpg, policy
         self.out = Path(cfg.out)
         self.scene = run_scene(cfg)
-        if cfg.scenes == "random":
-            gen = GeneratorConfig()
-            self.env = OrbitEnv(self.scene, scene_sampler=SceneSampler(gen))
-            self.teacher = MPCTeacher.for_scene(self.scene, n_spheres=gen.max_boxes + 1)
-        else:
-            self.env = OrbitEnv(self.scene)
-            self.teacher = MPCTeacher.for_scene(self.scene)
+        self.env: OrbitEnv | None = None
+        self.teacher: MPCTeacher | None = None
+        if self.collects_locally:
+            self.env, self.teacher = collection_env(cfg, self.scene)
         self.eval_env = OrbitEnv(self.scene)
-        self.agent = DDPGAgent(policy, ddpg, seed=cfg.seed)
-        self.buffer = ReplayBuffer(ddpg.buffer_size, self.env.observation_space["image"].shape,
+        self.agent = DDPGAgent(policy, ddpg, seed=cfg.seed, device=device)
+        self.buffer = ReplayBuffer(ddpg.buffer_size,
+                                   self.eval_env.observation_space["image"].shape,
                                    seed=cfg.seed, keys=policy.inputs)
         self.guard = TransitionGuard(policy.action_high)
         self.refused_checkpoints = 0
@@ -324,7 +409,7 @@ class Trainer:
             self.env_steps = int(state["env_steps"])
             self.best_score = float(state["best_score"])
             self.wall_s = float(state["wall_s"])
-            if state["env_rng"] is not None:  # None: written by the trainer node (no env)
+            if state["env_rng"] is not None and self.env is not None:  # None: no local env
                 self.env.np_random.bit_generator.state = state["env_rng"]
             torch.set_rng_state(state["torch_rng"])
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
@@ -343,7 +428,7 @@ class Trainer:
             self.out, self.agent, buffer, self.scene.to_dict(), self.cfg.seed, {
                 "episode": self.episode, "env_steps": self.env_steps,
                 "best_score": self.best_score, "wall_s": self.wall_s,
-                "env_rng": self.env.np_random.bit_generator.state})
+                "env_rng": None if self.env is None else self.env.np_random.bit_generator.state})
 
     def save_actor(self, path: Path, **extra: Any) -> None:
         """The actor as a deployable policy file, with the scene it was trained in (unless its
@@ -360,54 +445,55 @@ class Trainer:
         self._first_reset = False
         self.teacher.reset()
         self.agent.reset_episode()
-        sums = dict.fromkeys(TERMS, 0.0)
-        losses: dict[str, list[float]] = {k: [] for k in LOSS_KEYS}
-        ret = ret_no_smooth = 0.0
-        visible = steps = 0
+        stats = EpisodeStats()
+        losses = LossLog()
         t0 = time.perf_counter()
         update_s = 0.0
         done = False
         while not done:
-            action = self.agent.act(obs)  # a_t = mu(o_t) + N_t
-            a_mpc = self.teacher.act(info["ground_truth"])  # a_MPC from the full state s_t
-            prev_obs = obs
-            obs, reward, terminated, truncated, info = self.env.step(action)
-            self.guard.store(self.buffer, prev_obs, action, a_mpc, reward, obs, terminated,
-                             truncated, first=steps == 0)
+            step, info = collect_step(self.agent, self.teacher, self.env, obs, info)
+            self.guard.store(self.buffer, *step, first=stats.steps == 0)
             u0 = time.perf_counter()
-            step_losses = update_agent(self.agent, self.buffer, self.ddpg,
-                                       self.env_steps + steps + 1)
+            losses.add(update_agent(self.agent, self.buffer, self.ddpg,
+                                    self.env_steps + stats.steps + 1, self.agent.device))
             update_s += time.perf_counter() - u0
-            if step_losses:
-                for k in LOSS_KEYS:
-                    losses[k].append(step_losses[k])
-            for k in TERMS:
-                sums[k] += info["terms"][k]
-            ret += reward
-            ret_no_smooth += info["reward_no_smooth"]
-            visible += int(info["visible"])
-            steps += 1
-            done = terminated or truncated
-        elapsed = time.perf_counter() - t0
+            stats.add(step, info)
+            obs = step.next_obs
+            done = step.terminated or step.truncated
+        return self.episode_row(stats, losses, time.perf_counter() - t0, update_s,
+                                self.teacher.mpc.stats.get("fallbacks", 0))
+
+    def episode_row(self, stats: EpisodeStats, losses: LossLog, elapsed: float,
+                    update_s: float, teacher_fallbacks: int) -> dict[str, Any]:
+        """Count a finished episode of ``stats.steps`` env steps (``elapsed`` wall seconds, of
+        which ``update_s`` in updates) and return its log row."""
         self.episode += 1
-        self.env_steps += steps
+        self.env_steps += stats.steps
         self.wall_s += elapsed
-        n_updates = len(losses["critic_loss"])
+        n_updates = len(losses.values["critic_loss"])
         return {
-            "episode": self.episode, "steps": steps, "env_steps": self.env_steps,
-            "return": ret, "return_no_smooth": ret_no_smooth,
-            "mean_reward": ret_no_smooth / steps,
-            **{f"mean_{k}": v / steps for k, v in sums.items()},
-            "visible_share": visible / steps, "collision": int(info["collision"]),
-            "terminated": int(terminated), "updates": self.agent.num_updates,
-            **{k: float(np.mean(v)) if v else float("nan") for k, v in losses.items()},
-            "steps_per_s": steps / elapsed,
+            "episode": self.episode, **stats.row(), "env_steps": self.env_steps,
+            "updates": self.agent.num_updates, **losses.means(),
+            "steps_per_s": stats.steps / elapsed,
             "updates_per_s": n_updates / update_s if n_updates else 0.0,
-            "teacher_fallbacks": self.teacher.mpc.stats.get("fallbacks", 0),
+            "teacher_fallbacks": teacher_fallbacks,
             **health_counters(self.guard, self.agent),
             "refused_checkpoints": self.refused_checkpoints,
             "wall_s": self.wall_s,
         }
+
+    def episode_fields(self) -> list[str]:
+        """The columns of episodes.csv."""
+        return ["episode", "steps", "env_steps", "return", "return_no_smooth", "mean_reward",
+                *[f"mean_{k}" for k in TERMS], "visible_share", "collision", "terminated",
+                "updates", *LOSS_KEYS, "steps_per_s", "updates_per_s", "teacher_fallbacks",
+                *HEALTH_KEYS, "wall_s"]
+
+    def close(self) -> None:
+        """Release the envs (the end of :meth:`train`)."""
+        if self.env is not None:
+            self.env.close()
+        self.eval_env.close()
 
     def train(self, progress: bool = True,
               on_episode: Callable[[Trainer], None] | None = None) -> dict[str, Any]:
@@ -422,11 +508,7 @@ class Trainer:
 
         tb = SummaryWriter(str(self.out / "tb"))
         log_hparams(tb, self.cfg, self.ddpg, self.policy)
-        ep_fields = ["episode", "steps", "env_steps", "return", "return_no_smooth",
-                     "mean_reward", *[f"mean_{k}" for k in TERMS], "visible_share",
-                     "collision", "terminated", "updates", *LOSS_KEYS, "steps_per_s",
-                     "updates_per_s", "teacher_fallbacks", *HEALTH_KEYS, "wall_s"]
-        episodes_csv = CsvLog(self.out / "episodes.csv", ep_fields, self.episode)
+        episodes_csv = CsvLog(self.out / "episodes.csv", self.episode_fields(), self.episode)
         eval_fields = ["episode", "env_steps", "wall_s", "start", "mean_reward",
                        "visible_share", "radius_rmse_m", "altitude_rmse_m", "min_clearance_m",
                        "collisions", "mean_cosine_smoothness", "steps", "score"]
@@ -471,7 +553,20 @@ class Trainer:
             episodes_csv.close()
             eval_csv.close()
             tb.close()
-            self.env.close()
-            self.eval_env.close()
+            self.close()
         return {"episodes": self.episode, "env_steps": self.env_steps, "wall_s": self.wall_s,
                 "best_score": self.best_score, "last_eval": last_eval}
+
+
+def make_trainer(cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig,
+                 scale: ScaleConfig | None = None) -> Trainer:
+    """The trainer of a run: this module's single process for ``scale.actors == 0`` (the
+    default; Ray is not imported), else a learner fed by ``scale.actors`` Ray actors."""
+    scale = scale or ScaleConfig()
+    if scale.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda: torch sees no CUDA device here")
+    if scale.actors == 0:
+        return Trainer(cfg, ddpg, policy, device=scale.device)
+    from orbit_trainer.actors import ActorTrainer
+
+    return ActorTrainer(cfg, ddpg, policy, scale)

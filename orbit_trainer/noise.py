@@ -39,6 +39,10 @@ class OUNoise:
     def reset(self) -> None:
         self.x[:] = self.mu
 
+    def reseed(self, seed: int) -> None:
+        """Restart the random stream from ``seed`` (a rollout actor's per-episode seed)."""
+        self.rng = np.random.default_rng(seed)
+
     def sample(self) -> np.ndarray:
         """Advance one step and return the new value (float32 copy)."""
         eps = self.rng.standard_normal(self.x.shape)

@@ -1,0 +1,153 @@
+"""``orbit train --actors N`` (orbit_trainer.actors) and ``--device``: rollout actors on a local
+Ray instance, their faults, their weights; ``--actors 0`` without Ray."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from orbit_policy.config import PolicyConfig
+from orbit_trainer.config import ConfigError, DDPGConfig, ScaleConfig, TrainConfig
+from orbit_trainer.ddpg import DDPGAgent
+from orbit_trainer.loop import make_trainer, update_agent
+
+ROOT = Path(__file__).resolve().parents[1]
+NO_RAY = "the scale extra is not installed (pip install -e '.[scale]'): Ray is absent"
+
+
+def configs(scene: Path, out: Path, episodes: int, **ddpg: object,
+            ) -> tuple[TrainConfig, DDPGConfig, PolicyConfig]:
+    return (TrainConfig(scene=str(scene), episodes=episodes, out=str(out), eval_every=100,
+                        checkpoint_every=1),
+            DDPGConfig(learning_starts=16, batch_size=8, buffer_size=500, **ddpg),
+            PolicyConfig())
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_actors_0_trains_without_importing_ray(short_scene, tmp_path):
+    code = ("import sys; sys.modules['ray'] = None  # any `import ray` raises ImportError\n"
+            "from orbit_cli.main import main\n"
+            f"code = main(['train', '--scene', {str(short_scene)!r}, '--episodes', '1', "
+            f"'--out', {str(tmp_path / 'run')!r}, '--learning-starts', '4', '--batch-size', "
+            "'4', '--buffer-size', '100', '--no-progress', '--actors', '0'])\n"
+            "assert 'ray' not in {m.split('.')[0] for m, v in sys.modules.items() if v}\n"
+            "sys.exit(code)\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert [r["episode"] for r in rows(tmp_path / "run" / "episodes.csv")] == ["1"]
+
+
+def test_the_learner_updates_on_its_device_path(short_scene, tmp_path):
+    trainer = make_trainer(*configs(short_scene, tmp_path / "run", 1),
+                           ScaleConfig(device="cpu"))
+    assert trainer.agent.device == torch.device("cpu")
+    trainer.run_episode()  # 12 steps: updates from the 16th are not reached yet
+    trainer.run_episode()
+    before = [p.clone() for p in trainer.agent.critic.parameters()]
+    losses = update_agent(trainer.agent, trainer.buffer, trainer.ddpg, 1, trainer.agent.device)
+    assert losses is not None and np.isfinite(losses["critic_loss"])
+    after = list(trainer.agent.critic.parameters())
+    assert all(p.device == trainer.agent.device for p in after)
+    assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
+    trainer.close()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA device")
+def test_device_cuda_without_a_gpu_is_a_config_error(short_scene, tmp_path):
+    with pytest.raises(ConfigError, match="no CUDA device"):
+        make_trainer(*configs(short_scene, tmp_path / "run", 1), ScaleConfig(device="cuda"))
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray instance of 2 CPUs for this module's actor tests."""
+    ray = pytest.importorskip("ray", reason=NO_RAY)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
+    yield ray
+    ray.shutdown()
+
+
+def run_actors(scene: Path, out: Path, episodes: int, actors: int, on_episode=None):
+    from orbit_trainer.actors import ActorTrainer
+
+    trainer = ActorTrainer(*configs(scene, out, episodes),
+                           ScaleConfig(actors=actors, broadcast_every=5, chunk_steps=5))
+    trainer.train(progress=False, on_episode=on_episode)
+    return trainer
+
+
+def test_two_actors_feed_one_learner_and_the_run_resumes(local_ray, short_scene, tmp_path):
+    out = tmp_path / "run"
+    first = run_actors(short_scene, out, 4, actors=2)
+    log = rows(out / "episodes.csv")
+    assert [r["episode"] for r in log] == ["1", "2", "3", "4"]
+    assert int(log[-1]["env_steps"]) == sum(int(r["steps"]) for r in log)
+    assert len(first.buffer) == first.env_steps  # whole episodes, every step stored
+    assert all(n >= 1 for n in first.started)  # both actors finished episodes
+    assert first.agent.num_updates > 0
+    assert first._version > 1  # weights were broadcast after the first ones
+    assert log[-1]["dropped_episodes"] == "0"
+    # Same seed and N: the same episodes in the same order (no deaths).
+    again = run_actors(short_scene, tmp_path / "again", 4, actors=2)
+    assert [r["return"] for r in rows(tmp_path / "again" / "episodes.csv")] == \
+        [r["return"] for r in log]
+    assert again.agent.num_updates == first.agent.num_updates
+    # A new trainer resumes the run from its checkpoint.
+    second = run_actors(short_scene, out, 6, actors=2)
+    assert second.agent.num_updates > first.agent.num_updates
+    assert [r["episode"] for r in rows(out / "episodes.csv")] == [str(k) for k in range(1, 7)]
+
+
+def test_a_killed_actor_is_restarted_and_its_episode_dropped(local_ray, short_scene, tmp_path):
+    killed = []
+
+    def kill_once(trainer) -> None:
+        if not killed:
+            local_ray.kill(trainer.actors[0], no_restart=False)
+            killed.append(trainer.episode)
+
+    trainer = run_actors(short_scene, tmp_path / "run", 5, actors=1, on_episode=kill_once)
+    log = rows(tmp_path / "run" / "episodes.csv")
+    assert killed == [1]
+    assert [r["episode"] for r in log] == ["1", "2", "3", "4", "5"]  # training went on
+    assert (trainer.dropped_episodes, sum(trainer.deaths)) == (1, 1)
+    assert (log[-1]["dropped_episodes"], log[-1]["actor_restarts"]) == ("1", "1")
+    assert trainer.collected_steps == trainer.env_steps + trainer.dropped_steps
+    assert len(trainer.buffer) == trainer.env_steps  # nothing of the dropped episode stored
+
+
+def test_broadcast_weights_change_an_actors_actions(local_ray, short_scene, tmp_path):
+    from orbit_trainer.actors import RolloutActor
+
+    cfg, ddpg, policy = configs(short_scene, tmp_path / "run", 1, ou_sigma=0.0)
+    actor = local_ray.remote(num_cpus=1)(RolloutActor).remote(cfg, ddpg, policy)
+    agent = DDPGAgent(policy, ddpg, seed=0)
+    old = local_ray.put(agent.actor.state_dict())
+    with torch.no_grad():
+        for p in agent.actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    new = local_ray.put(agent.actor.state_dict())
+
+    def first_action(weights, version: int) -> np.ndarray:
+        chunk = local_ray.get(actor.collect.remote(weights, version, 7, 100))  # a whole episode
+        assert chunk.stats is not None and chunk.seed == 7
+        return chunk.steps[0].action
+
+    before = first_action(old, 1)
+    np.testing.assert_array_equal(first_action(old, 1), before)  # same seed, same weights
+    assert not np.array_equal(first_action(new, 2), before)
+    local_ray.kill(actor)
