@@ -10,30 +10,39 @@ import torch
 
 from orbit_policy.config import PolicyConfig
 from orbit_trainer.bench import bench_updates
-from orbit_trainer.config import DDPGConfig, TrainConfig
-from orbit_trainer.loop import Trainer
+from orbit_trainer.config import DDPGConfig, ScaleConfig, TrainConfig
+from orbit_trainer.loop import make_trainer
 
 
-def loop_rate(steps: int = 300, threads: int = 1, scene: str = "paper") -> dict[str, float]:
-    """Run the real training loop (env + MPC + act + store + update) for ``steps`` env steps,
-    timing collection and updates apart."""
+def loop_rate(steps: int = 300, threads: int = 1, scene: str = "paper",
+              scale: ScaleConfig | None = None, learning_starts: int = 64,
+              warmup_steps: int | None = None) -> dict[str, float]:
+    """Run the real training loop (env + MPC + act + store + update; with ``scale.actors``,
+    the learner fed by rollout actors) for ``steps`` env steps, timing collection and updates
+    apart. With ``warmup_steps``, untimed episodes come first, until one has ended and the
+    buffer holds that many steps (Ray's start, the actors' MPC builds, no updates yet)."""
     with tempfile.TemporaryDirectory() as d:
-        trainer = Trainer(TrainConfig(scene=scene, out=d, torch_threads=threads),
-                          DDPGConfig(learning_starts=64, buffer_size=steps + 500),
-                          PolicyConfig())
+        trainer = make_trainer(TrainConfig(scene=scene, out=d, torch_threads=threads),
+                               DDPGConfig(learning_starts=learning_starts,
+                                          buffer_size=steps + 500), PolicyConfig(), scale)
         torch.set_num_threads(threads)
-        collected = updates = 0
+        while warmup_steps is not None and (trainer.episode == 0
+                                            or len(trainer.buffer) < warmup_steps):
+            trainer.run_episode()
+        first_step = trainer.collected_steps
+        updates = first_update = trainer.agent.num_updates
         update_s = 0.0
         t0 = time.perf_counter()
-        while collected < steps:
+        while trainer.collected_steps - first_step < steps:
             row = trainer.run_episode()
-            collected += row["steps"]
             n = row["updates"] - updates
             updates = row["updates"]
             if row["updates_per_s"] > 0:
                 update_s += n / row["updates_per_s"]
         wall = time.perf_counter() - t0
+        collected = trainer.collected_steps - first_step
         trainer.close()
+    updates -= first_update
     return {"loop_steps_per_s": collected / wall, "loop_updates_per_s": updates / wall,
             "collect_ms_per_step": 1e3 * (wall - update_s) / collected,
             "update_ms": 1e3 * update_s / max(updates, 1)}

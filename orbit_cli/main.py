@@ -296,7 +296,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-BENCHES = ("sim", "mpc", "train", "graph", "policy", "bag", "reset", "failsafe")
+BENCHES = ("sim", "mpc", "train", "graph", "policy", "bag", "reset", "failsafe", "scale")
 
 
 def run_bench(what: str, scene: str, steps: int | None) -> dict:
@@ -325,6 +325,10 @@ def run_bench(what: str, scene: str, steps: int | None) -> dict:
         from orbit_cli.bench_policy import bench_policy
 
         return bench_policy(steps=steps or 2000)
+    if what == "scale":
+        from orbit_cli.bench_scale import bench_scale
+
+        return bench_scale(steps=steps or 300, scene=scene)
     if what == "failsafe":
         from orbit_cli.bench_failsafe import bench_failsafe
 

@@ -150,8 +150,7 @@ class ActorTrainer(Trainer):
         self.deaths = [0] * n
         """Restarts of each actor seen (a chunk from a new actor process)."""
         self.dropped_episodes = self.dropped_steps = 0
-        self.collected_steps = 0
-        """Steps received from the actors (stored or not): they drive the update schedule."""
+        self._received = 0
         self.teacher_fallbacks = 0
         self._turn = 0
         self._session = 0
@@ -159,6 +158,12 @@ class ActorTrainer(Trainer):
         self._version = 0
         self._broadcast_at = 0
         self._owns_ray = False
+
+    @property
+    def collected_steps(self) -> int:
+        """Env steps received from the actors (stored or dropped, or in an episode still open):
+        they drive the update schedule."""
+        return self._received
 
     # --- actors -----------------------------------------------------------------------
 
@@ -172,7 +177,7 @@ class ActorTrainer(Trainer):
                      include_dashboard=False)
             self._owns_ray = True
         self._session = self.episode
-        self.collected_steps = self.env_steps
+        self._received = self.env_steps
         self.broadcast()
         remote = ray.remote(num_cpus=1, max_restarts=self.scale.max_restarts)(RolloutActor)
         self.actors = [remote.remote(self.cfg, self.ddpg, self.policy)
@@ -256,11 +261,11 @@ class ActorTrainer(Trainer):
             if chunk is None:
                 continue
             for _ in chunk.steps:
-                self.collected_steps += 1
+                self._received += 1
                 received += 1
                 u0 = time.perf_counter()
                 losses.add(update_agent(self.agent, self.buffer, self.ddpg,
-                                        self.collected_steps, self.agent.device))
+                                        self._received, self.agent.device))
                 update_s += time.perf_counter() - u0
                 if self.agent.num_updates - self._broadcast_at >= self.scale.broadcast_every:
                     self.broadcast()

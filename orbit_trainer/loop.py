@@ -396,6 +396,11 @@ class Trainer:
         self.wall_s = 0.0
         self._first_reset = True
 
+    @property
+    def collected_steps(self) -> int:
+        """Env steps collected so far (here all of them stored: ``env_steps``)."""
+        return self.env_steps
+
     # --- persistence ------------------------------------------------------------------
 
     def prepare(self) -> bool:

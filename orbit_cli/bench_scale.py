@@ -1,0 +1,57 @@
+"""``orbit bench scale``: env steps collected and learner updates per second with 0, 1, 2 ...
+rollout actors, side by side in one run (docs/scale.md)."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from typing import Any
+
+from orbit_cli.bench_train import loop_rate
+from orbit_trainer.bench import bench_updates
+from orbit_trainer.config import ScaleConfig
+
+LEARNING_STARTS = 64
+"""Steps before the training runs update; collected untimed, before the timed steps."""
+NO_UPDATES = 10**9
+"""learning_starts of the collection-only runs: the learner never updates."""
+
+
+def bench_scale(steps: int = 300, scene: str = "paper",
+                max_actors: int | None = None) -> dict[str, Any]:
+    """For 0 (the single process) up to ``max_actors`` (default: the cores) rollout actors:
+    ``train_*``, a training run (one update per collected step) and ``collect_steps_per_s``,
+    the same without updates (what the actors can collect). Each times ``steps`` env steps
+    after an untimed warm-up of at least one episode and LEARNING_STARTS stored steps
+    (Ray's start, the actors' MPC builds).
+    Prints the table; returns it with the learner's pure update rate for reference."""
+    cores = os.cpu_count() or 1
+    top = cores if max_actors is None else max_actors
+    if importlib.util.find_spec("ray") is None:
+        print("ray is absent (pip install -e '.[scale]'): the single process only")
+        top = 0
+    rows = []
+    for n in range(top + 1):
+        scale = ScaleConfig(actors=n)
+        train = loop_rate(steps, scene=scene, scale=scale, learning_starts=LEARNING_STARTS,
+                          warmup_steps=LEARNING_STARTS)
+        collect = loop_rate(steps, scene=scene, scale=scale, learning_starts=NO_UPDATES,
+                            warmup_steps=LEARNING_STARTS)
+        rows.append({"actors": n, "train_steps_per_s": train["loop_steps_per_s"],
+                     "train_updates_per_s": train["loop_updates_per_s"],
+                     "collect_steps_per_s": collect["loop_steps_per_s"],
+                     "collect_ms_per_step": 1e3 / collect["loop_steps_per_s"]})
+    pure = bench_updates(threads=1, n_updates=40)
+    print(f"{'actors':>6} {'train steps/s':>14} {'train updates/s':>16} {'collect steps/s':>16}")
+    for r in rows:
+        print(f"{r['actors']:>6} {r['train_steps_per_s']:>14.1f} "
+              f"{r['train_updates_per_s']:>16.1f} {r['collect_steps_per_s']:>16.1f}")
+    single = rows[0]
+    return {
+        "cores": cores, "steps": steps, "rows": rows,
+        "pure_updates_per_s": pure["updates_per_s"], "ms_update_median": pure["ms_update_median"],
+        "updates_gain_vs_single": {r["actors"]: r["train_updates_per_s"]
+                                   / single["train_updates_per_s"] for r in rows[1:]},
+        "collect_gain_vs_1_actor": {r["actors"]: r["collect_steps_per_s"]
+                                    / rows[1]["collect_steps_per_s"] for r in rows[2:]},
+    }
