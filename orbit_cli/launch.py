@@ -82,6 +82,7 @@ COMMAND_PUBLISHERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.s
 ``cmd_vel_topic`` names another topic, as the policy's does behind the shield)."""
 CMD_VEL_TOPICS = ("/cmd_vel", "cmd_vel")
 TEACHER_MODULE = "orbit_mpc.node"
+TRAINER_MODULE = "orbit_trainer.node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
 PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period"}
 """The step-period parameter of the nodes that do not load the scene."""
@@ -98,6 +99,8 @@ class NodeSpec:
     name: str
     module: str
     params: dict[str, Any] = field(default_factory=dict)
+    namespace: str = ""
+    """Relative to the launch's namespace ("": the launch's own), e.g. ``drone1``."""
 
 
 @dataclass
@@ -108,6 +111,8 @@ class Profile:
     description: str
     until: str
     nodes: list[NodeSpec]
+    also_until: tuple[str, ...] = ()
+    """Other nodes whose clean exit ends the run too (the copies of ``until``, --graphs)."""
 
     def node(self, name: str) -> NodeSpec:
         """The node called ``name``."""
@@ -230,6 +235,28 @@ def set_step_period(profile: Profile) -> None:
     for spec in profile.nodes:
         if spec.module in PERIOD_PARAMS:
             spec.params.setdefault(PERIOD_PARAMS[spec.module], dt)
+
+
+def replicate_graphs(profile: Profile, graphs: int) -> None:
+    """``--graphs K``: K copies of every node but the trainer, copy i named ``<name>i`` in the
+    namespace ``drone<i>``; the trainer learns from all of them (its ``graphs`` parameter). The
+    run ends when a copy of ``until`` finishes."""
+    if not any(spec.module == TRAINER_MODULE for spec in profile.nodes):
+        raise LaunchError(f"--graphs: profile {profile.name!r} has no {TRAINER_MODULE} node")
+    from orbit_msgs_py.names import GRAPH_NAMESPACE
+
+    nodes = []
+    for spec in profile.nodes:
+        if spec.module == TRAINER_MODULE:
+            spec.params["graphs"] = graphs
+            nodes.append(spec)
+            continue
+        nodes += [NodeSpec(f"{spec.name}{i}", spec.module, dict(spec.params),
+                           GRAPH_NAMESPACE.format(i)) for i in range(1, graphs + 1)]
+    if profile.node(profile.until).module != TRAINER_MODULE:
+        profile.until, *rest = (f"{profile.until}{i}" for i in range(1, graphs + 1))
+        profile.also_until = tuple(rest)
+    profile.nodes = nodes
 
 
 def module_exists(name: str) -> bool:
@@ -373,8 +400,9 @@ class Graph:
             params = Path(self._tmp.name) / f"{spec.name}.yaml"
             params.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.params}}))
             ros_args = ["--ros-args", "--params-file", str(params)]
-            if self.namespace != "/":
-                ros_args += ["-r", f"__ns:={self.namespace}"]
+            namespace = node_namespace(self.namespace, spec)
+            if namespace != "/":
+                ros_args += ["-r", f"__ns:={namespace}"]
             cmd, env = [sys.executable, "-m", spec.module, *ros_args], self.env
             if self.split and spec.module == POLICY_MODULE:
                 cmd = [sys.executable, "-c", blocked_run_code(spec.module), *ros_args]
@@ -497,6 +525,13 @@ class StatusLine:
         self._rclpy.try_shutdown(context=self.context)
 
 
+def node_namespace(namespace: str, spec: NodeSpec) -> str:
+    """The absolute namespace of node ``spec`` in a launch in ``namespace``."""
+    from orbit_msgs_py.names import absolute_name
+
+    return absolute_name(spec.namespace, namespace) if spec.namespace else namespace
+
+
 def namespace_arg(text: str) -> str:
     """``--namespace``: an absolute ROS namespace (``/`` or ``/a/b``, name tokens of letters,
     digits and underscores, not starting with a digit)."""
@@ -524,6 +559,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ROS_AUTOMATIC_DISCOVERY_RANGE of the nodes")
     parser.add_argument("--namespace", default="/", type=namespace_arg,
                         help="run every node in this namespace (-r __ns:=NS), e.g. /drone1")
+    parser.add_argument("--graphs", type=int, default=0, metavar="K",
+                        help="K copies of the graph but its trainer, in the namespaces drone1 "
+                             "... droneK, and one trainer learning from them all")
     parser.add_argument("--no-status", action="store_true", help="no status line")
     parser.add_argument("--split", action="store_true",
                         help="run the policy node as onboard: own environment, no sim imports")
@@ -543,6 +581,11 @@ def run(args: argparse.Namespace) -> int:
         check_modules(profile)
         if args.split and not any(n.module == POLICY_MODULE for n in profile.nodes):
             raise LaunchError(f"--split: profile {profile.name!r} has no {POLICY_MODULE} node")
+        if args.graphs < 0 or (args.graphs and (args.record or args.summary)):
+            raise LaunchError("--graphs K: K must be >= 0, and is not combined with --record "
+                              "or --summary (the copies would write one file)")
+        if args.graphs:
+            replicate_graphs(profile, args.graphs)
     except LaunchError as exc:
         print(f"orbit launch: {exc}", file=sys.stderr)
         return 2
@@ -556,7 +599,8 @@ def run(args: argparse.Namespace) -> int:
     status = None
     try:
         graph.start()
-        status = None if args.no_status else StatusLine(args.domain_id, args.namespace)
+        status = None if args.no_status else StatusLine(
+            args.domain_id, node_namespace(args.namespace, profile.node(profile.until)))
         reason, failed = _watch(graph, status, stop)
     finally:
         if status is not None:
@@ -578,7 +622,7 @@ def _watch(graph: Graph, status: StatusLine | None, stop: _Stop) -> tuple[str, s
         exited = graph.exited()
         if exited is not None:
             name, code = exited
-            if name == graph.profile.until and code == 0:
+            if name in (graph.profile.until, *graph.profile.also_until) and code == 0:
                 return f"{name} finished", None
             return f"node {name!r} exited with code {code}", name
         if status is not None:

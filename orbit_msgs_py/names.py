@@ -54,6 +54,11 @@ def absolute_name(name: str, namespace: str = "/") -> str:
     return f"{namespace.rstrip('/')}/{name}"
 
 
+GRAPH_NAMESPACE = "drone{}"
+"""Namespace of graph i (1-based) of a multi-graph run (``orbit launch train --graphs K``),
+relative to the launch's namespace: the trainer learns from ``drone1`` ... ``droneK``."""
+
+
 def step_stamp_ns(k: int, offset_ns: int = 0, step_ns: int = STEP_NS) -> int:
     """The exact stamp of step ``k``: ``offset_ns + k * step_ns`` (integer nanoseconds)."""
     if k < 0 or offset_ns < 0:

@@ -169,15 +169,18 @@ class OrbitNode(Node):
         return self.param(f"{role}_topic", self.resolve_topic_name(TOPICS[role].name),
                           f"topic of {role}")
 
-    def contract_publisher(self, role: str) -> Publisher:
-        """A publisher of contract topic ``role`` with its type and QoS."""
+    def contract_publisher(self, role: str, topic: str | None = None) -> Publisher:
+        """A publisher of contract topic ``role`` with its type and QoS (on ``topic`` when
+        given, else :meth:`topic`)."""
         spec = TOPICS[role]
-        return self.create_publisher(spec.msg_type, self.topic(role), spec.qos)
+        return self.create_publisher(spec.msg_type, topic or self.topic(role), spec.qos)
 
-    def contract_subscription(self, role: str, callback: Callable[[Any], None]) -> Subscription:
-        """A subscription to contract topic ``role`` with its type and QoS. An exception out of
-        ``callback`` is logged (throttled, clipped), counted in ``bad_msgs`` and the message
-        dropped: no message takes a node down, whatever the callback missed."""
+    def contract_subscription(self, role: str, callback: Callable[[Any], None],
+                              topic: str | None = None) -> Subscription:
+        """A subscription to contract topic ``role`` with its type and QoS (on ``topic`` when
+        given, else :meth:`topic`). An exception out of ``callback`` is logged (throttled,
+        clipped), counted in ``bad_msgs`` and the message dropped: no message takes a node
+        down, whatever the callback missed."""
         spec = TOPICS[role]
 
         def guarded(msg: Any) -> None:
@@ -189,7 +192,7 @@ class OrbitNode(Node):
                     f"a {role} message raised {type(exc).__name__}: {clip_text(exc)}; dropped",
                     throttle_duration_sec=WARN_THROTTLE_S)
 
-        return self.create_subscription(spec.msg_type, self.topic(role), guarded,
+        return self.create_subscription(spec.msg_type, topic or self.topic(role), guarded,
                                         spec.subscription_qos)
 
     def reject(self, what: str, exc: Exception) -> None:

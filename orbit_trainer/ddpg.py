@@ -128,18 +128,26 @@ class DDPGAgent:
         self.noise.reset()
         self._hidden = None
 
-    @torch.no_grad()
     def act(self, obs: Observation, noise: bool = True) -> np.ndarray:
         """a_t = mu(o_t) + N_t for one observation (its declared keys are read), clipped to the
-        action box."""
+        action box; the agent's own noise process and recurrent state."""
+        a, self._hidden = self.act_from(obs, self._hidden, self.noise if noise else None)
+        return a
+
+    @torch.no_grad()
+    def act_from(self, obs: Observation, hidden: Hidden, noise: OUNoise | None,
+                 ) -> tuple[np.ndarray, Hidden]:
+        """:meth:`act` with the caller's recurrent state and noise process (None: no noise),
+        for a caller that acts in several episodes at once (the trainer node's graphs); the
+        action and the new recurrent state."""
         x = {k: torch.tensor(v, device=self.device)  # copies: obs may be read-only
              for k, v in batch_of(self.policy_cfg, obs).items()}
-        mu, self._hidden = self.actor(x, self._hidden)
+        mu, hidden = self.actor(x, hidden)
         a = mu[0].cpu().numpy()
         high = np.asarray(self.policy_cfg.action_high, dtype=np.float32)
-        if noise:
-            a = a + high * self.noise.sample()  # OU noise is in normalised units
-        return np.clip(a, -high, high).astype(np.float32)
+        if noise is not None:
+            a = a + high * noise.sample()  # OU noise is in normalised units
+        return np.clip(a, -high, high).astype(np.float32), hidden
 
     def update(self, batch: ReplayBatch | SequenceBatch) -> dict[str, float]:
         """One step of Algorithm 1 on a minibatch; returns every loss term by name, or {} when

@@ -26,6 +26,16 @@ is checked and written, last.safetensors, state.pt and buffer.npz are written ev
 env), and a run resumes from them. The node neither evaluates nor has an episode budget:
 the sim's ``episodes`` or ``max_steps`` end the run.
 
+With ``graphs:=K`` (K >= 1) the node learns from K graphs at once, each a sim and a teacher in
+its own namespace ``drone1`` ... ``droneK`` (relative to the trainer's, as ``orbit launch train
+--graphs K`` starts them): per graph its own subscriptions, :class:`GraphLink` (assembler,
+acting state, OU noise and recurrent state) and ``cmd_vel`` publisher, so no stamp or piece of
+one graph meets another's; every graph acts with the same current policy. With more than one
+graph an episode's transitions are held until it ends and then stored together (the buffer's
+episodes never interleave; an episode still open at shutdown is not stored); the updates still
+follow every transition as it completes.
+``graphs:=0`` (default) is the single graph on the node's own topics.
+
 ``/trainer/stats`` (DiagnosticArray, one per stored transition, stamped t_k) reports buffer
 size, transitions, episodes, updates, dropped steps and the last losses by name; the losses
 are also logged every ``log_period`` s and at every episode end. Malformed messages are
@@ -35,18 +45,24 @@ logged and dropped; a step waiting longer than ``teacher_timeout`` for a_MPC is 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
+from rclpy.publisher import Publisher
 from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs
+from orbit_msgs_py.contract import TOPICS
+from orbit_msgs_py.names import GRAPH_NAMESPACE
 from orbit_msgs_py.runtime import (
     NodeStartError,
     OrbitNode,
@@ -57,6 +73,7 @@ from orbit_msgs_py.runtime import (
 )
 from orbit_policy.checkpoint import CheckpointError
 from orbit_policy.config import PolicyConfig
+from orbit_policy.nets import Hidden
 from orbit_policy.observation import IMAGE_ONLY
 from orbit_sim.scene import SceneError
 from orbit_trainer import assembly
@@ -72,6 +89,7 @@ from orbit_trainer.loop import (
     update_agent,
     write_checkpoint,
 )
+from orbit_trainer.noise import OUNoise
 
 STATS_TOPIC = "trainer/stats"
 TRAIN_PARAMS = ("scene", "seed", "out", "checkpoint_every", "torch_threads", "save_buffer")
@@ -80,6 +98,29 @@ NODE_INPUTS = ("image", "shot_lag", "shot")
 """Observation keys the node can give a policy: the image and what the step info records."""
 WARN_THROTTLE_S = 2.0
 WATCH_PERIOD_S = 0.5
+INPUT_ROLES = ("step_info", "reward", "teacher_cmd_vel", "image")
+"""The trainer's subscriptions per graph, in creation order (the image last: the sim's
+start-up barrier counts image subscriptions as "ready")."""
+
+
+class GraphLink:
+    """One graph the trainer learns from: where its topics are, the assembly of its
+    transitions and the state of the step it acts on."""
+
+    def __init__(self, prefix: str, step_ns: int, require_mpc: bool, noise: OUNoise) -> None:
+        self.prefix = prefix
+        """Prefix of its topic names (``drone1/``), or "" for the node's own topics."""
+        self.assembler = TransitionAssembler(step_ns, require_mpc=require_mpc)
+        self.noise = noise
+        self.hidden: Hidden = None
+        self.cmd_pub: Publisher | None = None
+        self.answered_ns = -1
+        self.answered_cmd: Twist | None = None
+        self.acting_episode: int | None = None
+        self.waiting: tuple[int, float] | None = None
+        self.held: list[Transition] = []
+        """Transitions of the open episode not stored yet (with more than one graph)."""
+        self.episode_return = 0.0
 
 
 class TrainerNode(OrbitNode):
@@ -109,36 +150,55 @@ class TrainerNode(OrbitNode):
         self.buffer = ReplayBuffer(self.ddpg.buffer_size, (self.size, self.size, 3),
                                    seed=self.train.seed, keys=self.policy.inputs)
         self.guard = TransitionGuard(self.policy.action_high)
-        self.assembler = TransitionAssembler(codecs.sec_to_ns(scene.dt),
-                                             require_mpc=not self.ddpg.baseline)
         self.episode = 0
         self.env_steps = 0
         self.best_score = -math.inf
         self.wall_s0 = 0.0
         self.resume()
+        graphs = self.param("graphs", 0, "0: the graph on this node's own topics; K: the K "
+                            "graphs in the namespaces drone1 ... droneK (relative)")
+        if graphs < 0:
+            raise NodeStartError(f"graphs must be >= 0, got {graphs}")
+        self.links = self.graph_links(graphs, codecs.sec_to_ns(scene.dt))
 
-        self.cmd_pub = self.contract_publisher("cmd_vel")
+        for link in self.links:
+            link.cmd_pub = self.contract_publisher("cmd_vel", self.link_topic(link, "cmd_vel"))
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
-        self.contract_subscription("step_info", self.on_info)
-        self.contract_subscription("reward", self.on_reward)
-        self.contract_subscription("teacher_cmd_vel", self.on_teacher)
-        # last: the sim's start-up barrier counts image subscriptions as "ready"
-        self.contract_subscription("image", self.on_image)
+        callbacks = {"step_info": self.on_info, "reward": self.on_reward,
+                     "teacher_cmd_vel": self.on_teacher, "image": self.on_image}
+        for role in INPUT_ROLES:
+            for link in self.links:
+                self.contract_subscription(role, functools.partial(callbacks[role], link),
+                                           self.link_topic(link, role))
         self.steady_timer(WATCH_PERIOD_S, self.on_watch)
 
         self.t0 = time.perf_counter()
-        self.answered_ns = -1
-        self.answered_cmd: Twist | None = None
-        self.acting_episode: int | None = None
-        self.waiting: tuple[int, float] | None = None
         self.losses: dict[str, float] = {}
-        self.episode_return = 0.0
         self.unsaved = False
         self.get_logger().info(
             f"{'baseline' if self.ddpg.baseline else 'distilled'} DDPG into {self.out}: "
             f"{len(self.buffer)} transitions, episode {self.episode}, learning after "
             f"{max(self.ddpg.learning_starts, self.ddpg.batch_size)}, wait_for_teacher="
-            f"{self.wait_for_teacher}")
+            f"{self.wait_for_teacher}, graphs {[link.prefix or '.' for link in self.links]}")
+
+    def graph_links(self, graphs: int, step_ns: int) -> list[GraphLink]:
+        """One link on the node's own topics (``graphs`` 0, acting with the agent's own noise
+        process, which a checkpoint saves), else one per namespace, each with its own OU
+        noise seeded from the run's seed and the graph's index."""
+        require_mpc = not self.ddpg.baseline
+        if graphs == 0:
+            return [GraphLink("", step_ns, require_mpc, self.agent.noise)]
+        d = self.ddpg
+        return [GraphLink(GRAPH_NAMESPACE.format(i) + "/", step_ns, require_mpc,
+                          OUNoise(3, d.ou_theta, d.ou_sigma, d.ou_dt,
+                                  seed=int(np.random.SeedSequence([self.train.seed, i])
+                                           .generate_state(1)[0])))
+                for i in range(1, graphs + 1)]
+
+    def link_topic(self, link: GraphLink, role: str) -> str | None:
+        """The topic of ``role`` in the graph of ``link`` (None: the ``<role>_topic``
+        parameter's, for the node's own graph)."""
+        return self.resolve_topic_name(link.prefix + TOPICS[role].name) if link.prefix else None
 
     def configs(self) -> tuple[DDPGConfig, TrainConfig, PolicyConfig]:
         """The run's configurations from the parameters (defaults of the dataclasses)."""
@@ -185,67 +245,72 @@ class TrainerNode(OrbitNode):
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def on_image(self, msg: Image) -> None:
-        self.take(msg, "image",
+    def on_image(self, link: GraphLink, msg: Image) -> None:
+        self.take(link, msg, "image",
                   lambda m: {"obs": codecs.decode_image(m, self.size, self.size).copy()})
 
-    def on_info(self, msg: DiagnosticArray) -> None:
-        self.take(msg, "step info",
+    def on_info(self, link: GraphLink, msg: DiagnosticArray) -> None:
+        self.take(link, msg, "step info",
                   lambda m: {"info": StepInfo.from_dict(codecs.decode_step_info(m))})
 
-    def on_reward(self, msg: DiagnosticArray) -> None:
-        self.take(msg, "reward", lambda m: {"reward": codecs.decode_reward(m)["total"]})
+    def on_reward(self, link: GraphLink, msg: DiagnosticArray) -> None:
+        self.take(link, msg, "reward", lambda m: {"reward": codecs.decode_reward(m)["total"]})
 
-    def on_teacher(self, msg: TwistStamped) -> None:
-        self.take(msg, "teacher action",
+    def on_teacher(self, link: GraphLink, msg: TwistStamped) -> None:
+        self.take(link, msg, "teacher action",
                   lambda m: {"mpc_action": codecs.decode_twist_stamped(m)})
 
-    def take(self, msg: Any, what: str, decode: Callable[[Any], dict[str, Any]]) -> None:
-        """Decode one piece (malformed ones are dropped), store, learn, answer its step."""
+    def take(self, link: GraphLink, msg: Any, what: str,
+             decode: Callable[[Any], dict[str, Any]]) -> None:
+        """Decode one piece of ``link``'s graph (malformed ones are dropped), store, learn,
+        answer its step."""
         try:
             pieces = decode(msg)
             ns = codecs.stamp_ns(msg)
         except ValueError as exc:
             self.reject(what, exc)
             return
-        if "obs" in pieces and ns == self.answered_ns:
-            self.cmd_pub.publish(self.answered_cmd)
+        if "obs" in pieces and ns == link.answered_ns:
+            link.cmd_pub.publish(link.answered_cmd)
             return
-        parts = self.assembler.add(ns, **pieces)
-        self.learn(self.assembler.drain())
+        parts = link.assembler.add(ns, **pieces)
+        self.learn(link, link.assembler.drain())
         if parts is not None:
-            self.answer(parts)
+            self.answer(link, parts)
 
     def on_watch(self) -> None:
         """Warn while a step waits for the teacher's action."""
-        if self.waiting is None:
-            return
-        ns, since = self.waiting
-        age = time.perf_counter() - since
-        if age > self.teacher_timeout:
-            self.get_logger().warn(
-                f"step at {codecs.ns_to_sec(ns):.1f} s waits for /teacher/cmd_vel for "
-                f"{age:.1f} s (is the teacher running? wait_for_teacher:=false acts without)",
-                throttle_duration_sec=WARN_THROTTLE_S)
+        for link in self.links:
+            if link.waiting is None:
+                continue
+            ns, since = link.waiting
+            age = time.perf_counter() - since
+            if age > self.teacher_timeout:
+                self.get_logger().warn(
+                    f"{link.prefix}step at {codecs.ns_to_sec(ns):.1f} s waits for "
+                    f"{link.prefix}teacher/cmd_vel for {age:.1f} s (is the teacher running? "
+                    "wait_for_teacher:=false acts without)",
+                    throttle_duration_sec=WARN_THROTTLE_S)
 
     # --- acting and learning ------------------------------------------------------------------
 
-    def answer(self, step: StepParts) -> None:
+    def answer(self, link: GraphLink, step: StepParts) -> None:
         """Publish the command of a step once its inputs are in, once per stamp."""
-        if step.ns == self.answered_ns or step.obs is None or step.info is None:
+        if step.ns == link.answered_ns or step.obs is None or step.info is None:
             return
         if step.info.final:
-            self.publish_answer(step.ns, Twist())
+            self.publish_answer(link, step.ns, Twist())
             return
         if step.action is not None or (step.info.step > 0 and step.reward is None):
             return
         if self.wait_for_teacher and step.mpc_action is None:
-            if self.waiting is None or self.waiting[0] != step.ns:
-                self.waiting = (step.ns, time.perf_counter())
+            if link.waiting is None or link.waiting[0] != step.ns:
+                link.waiting = (step.ns, time.perf_counter())
             return
-        if step.info.episode != self.acting_episode:  # noise and recurrent state restart
-            self.agent.reset_episode()
-            self.acting_episode = step.info.episode
+        if step.info.episode != link.acting_episode:  # noise and recurrent state restart
+            link.noise.reset()
+            link.hidden = None
+            link.acting_episode = step.info.episode
         obs = {"image": step.obs, **step.info.observation()}
         missing = [k for k in self.policy.inputs if k not in obs]
         if missing:
@@ -253,22 +318,27 @@ class TrainerNode(OrbitNode):
                 f"the policy takes {missing}, and the step info does not carry it: not acting",
                 throttle_duration_sec=WARN_THROTTLE_S)
             return
-        action = self.agent.act(obs)
-        self.publish_answer(step.ns, codecs.encode_twist(action))
-        self.waiting = None
-        self.assembler.add(step.ns, action=action)
+        action, link.hidden = self.agent.act_from(obs, link.hidden, link.noise)
+        self.publish_answer(link, step.ns, codecs.encode_twist(action))
+        link.waiting = None
+        link.assembler.add(step.ns, action=action)
 
-    def publish_answer(self, ns: int, cmd: Twist) -> None:
+    def publish_answer(self, link: GraphLink, ns: int, cmd: Twist) -> None:
         """Publish the command of step ``ns`` and keep it for a re-publication of the step."""
-        self.cmd_pub.publish(cmd)
-        self.answered_ns, self.answered_cmd = ns, cmd
+        link.cmd_pub.publish(cmd)
+        link.answered_ns, link.answered_cmd = ns, cmd
 
-    def learn(self, transitions: list[Transition]) -> None:
-        """Store each transition and run the updates of ``orbit train`` after it."""
+    def learn(self, link: GraphLink, transitions: list[Transition]) -> None:
+        """Store each transition (with several graphs: its whole episode, once it ends) and
+        run the updates of ``orbit train`` after it."""
         for t in transitions:
-            assembly.store(self.buffer, t, self.guard)
+            link.held.append(t)
+            if len(self.links) == 1 or t.terminated or t.truncated:
+                for held in link.held:
+                    assembly.store(self.buffer, held, self.guard)
+                link.held = []
             self.env_steps += 1
-            self.episode_return += t.reward
+            link.episode_return += t.reward
             self.unsaved = True
             losses = update_agent(self.agent, self.buffer, self.ddpg, self.env_steps)
             if losses is not None:
@@ -276,29 +346,34 @@ class TrainerNode(OrbitNode):
                 self.get_logger().info(f"{self.progress()}; {self.loss_text()}",
                                        throttle_duration_sec=self.log_period)
             if t.terminated or t.truncated:
-                self.end_episode(t)
+                self.end_episode(link, t)
             self.stats_pub.publish(stats_message("orbit/trainer", t.ns, {
                 "buffer": len(self.buffer), "transitions": self.env_steps,
                 "episodes": self.episode, "updates": self.agent.num_updates,
-                "dropped_steps": sum(self.assembler.dropped.values()),
-                "late_pieces": self.assembler.late, "bad_msgs": self.bad_msgs,
+                "dropped_steps": sum(self.dropped().values()),
+                "late_pieces": sum(link.assembler.late for link in self.links),
+                "bad_msgs": self.bad_msgs,
                 **health_counters(self.guard, self.agent),
                 **self.losses}))
 
-    def end_episode(self, t: Transition) -> None:
+    def end_episode(self, link: GraphLink, t: Transition) -> None:
         """Count and log the episode; checkpoint every ``checkpoint_every`` episodes."""
         self.episode += 1
         end = "terminated" if t.terminated else "truncated"
         self.get_logger().info(
-            f"sim episode {t.episode} {end} after {t.step + 1} steps, return "
-            f"{self.episode_return:+.3f}: {self.episode} episodes, {self.progress()}; "
+            f"{link.prefix}sim episode {t.episode} {end} after {t.step + 1} steps, return "
+            f"{link.episode_return:+.3f}: {self.episode} episodes, {self.progress()}; "
             f"{self.loss_text()}")
-        self.episode_return = 0.0
+        link.episode_return = 0.0
         if self.episode % self.train.checkpoint_every == 0:
             self.checkpoint()
 
+    def dropped(self) -> Counter[str]:
+        """Steps the assemblers dropped, by reason, over every graph."""
+        return sum((link.assembler.dropped for link in self.links), Counter())
+
     def progress(self) -> str:
-        dropped = dict(self.assembler.dropped)
+        dropped = dict(self.dropped())
         return (f"{self.env_steps} transitions, buffer {len(self.buffer)}, "
                 f"{self.agent.num_updates} updates, dropped steps {dropped or 0}")
 
@@ -320,7 +395,8 @@ class TrainerNode(OrbitNode):
 
     def on_shutdown(self) -> None:
         """Leave a zero command behind and checkpoint what was learnt since the last one."""
-        publish_final_zero(self.cmd_pub)
+        for link in self.links:
+            publish_final_zero(link.cmd_pub)
         if self.unsaved:
             self.checkpoint()
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -151,3 +152,72 @@ def test_broadcast_weights_change_an_actors_actions(local_ray, short_scene, tmp_
     np.testing.assert_array_equal(first_action(old, 1), before)  # same seed, same weights
     assert not np.array_equal(first_action(new, 2), before)
     local_ray.kill(actor)
+
+
+# --- K graphs into one trainer node -------------------------------------------------------------
+
+
+def test_launch_graphs_copies_all_but_the_trainer_into_namespaces():
+    from orbit_cli.launch import load_profile, node_namespace, replicate_graphs
+
+    profile = load_profile("train")
+    replicate_graphs(profile, 2)
+    assert [(s.name, node_namespace("/fleet", s)) for s in profile.nodes] == [
+        ("sim1", "/fleet/drone1"), ("sim2", "/fleet/drone2"), ("teacher1", "/fleet/drone1"),
+        ("teacher2", "/fleet/drone2"), ("trainer", "/fleet")]
+    assert profile.node("trainer").params["graphs"] == 2
+    assert (profile.until, profile.also_until) == ("sim1", ("sim2",))
+    assert profile.node("sim2").params == profile.node("sim1").params
+
+
+def test_the_trainer_node_keeps_two_graphs_apart(tmp_path, procs, ros):
+    from geometry_msgs.msg import Twist
+
+    from orbit_msgs_py import codecs
+    from orbit_msgs_py.contract import REWARD_TERMS, STEP_NS, TOPICS
+    from orbit_trainer.buffer import ReplayBuffer
+
+    out = tmp_path / "run"
+    node = procs.node("orbit_trainer.node", "-p", f"out:={out}", "-p", "buffer_size:=50",
+                      "-p", "graphs:=2")
+    roles = ("image", "step_info", "reward", "teacher_cmd_vel")
+    pubs = {g: {r: ros.node.create_publisher(TOPICS[r].msg_type, f"/drone{g}/{TOPICS[r].name}",
+                                             TOPICS[r].qos) for r in roles} for g in (1, 2)}
+    cmds: dict[int, list[Twist]] = {1: [], 2: []}
+    for g in (1, 2):
+        ros.node.create_subscription(Twist, f"/drone{g}/cmd_vel",
+                                     lambda m, g=g: cmds[g].append(m), TOPICS["cmd_vel"].qos)
+    assert ros.spin_until(lambda: all(p.get_subscription_count() for g in pubs
+                                      for p in pubs[g].values())
+                          and all(ros.node.count_publishers(f"/drone{g}/cmd_vel") for g in (1, 2)),
+                          90.0), procs.output(node)
+    ros.spin_for(0.5)
+    # Both sims' clocks start at 0: the same stamps, different frames, rewards and a_MPC.
+    frames = {g: {k: np.full((84, 84, 3), 100 * g + k, np.uint8) for k in (0, 1)} for g in (1, 2)}
+    reward = {1: 0.25, 2: 0.75}
+    mpc = {1: np.array([1.0, 0.0, 0.0]), 2: np.array([0.0, 1.0, 0.0])}
+    for g in (1, 2):
+        pubs[g]["step_info"].publish(codecs.encode_step_info({"step": 0, "episode": 0}, 0))
+        pubs[g]["image"].publish(codecs.encode_image(frames[g][0], 0))
+    pubs[1]["teacher_cmd_vel"].publish(codecs.encode_twist_stamped(mpc[1], 0))
+    assert ros.spin_until(lambda: len(cmds[1]) == 1, 10.0), procs.output(node)
+    ros.spin_for(0.5)
+    assert not cmds[2]  # graph 2 still waits for its own teacher's a_MPC
+    pubs[2]["teacher_cmd_vel"].publish(codecs.encode_twist_stamped(mpc[2], 0))
+    assert ros.spin_until(lambda: len(cmds[2]) == 1, 10.0), procs.output(node)
+    for g in (1, 2):
+        pubs[g]["reward"].publish(codecs.encode_reward(dict.fromkeys(REWARD_TERMS, reward[g]),
+                                                       STEP_NS))
+        pubs[g]["step_info"].publish(codecs.encode_step_info(
+            {"step": 1, "episode": 0, "terminated": False, "truncated": True}, STEP_NS))
+        pubs[g]["image"].publish(codecs.encode_image(frames[g][1], STEP_NS))
+    assert ros.spin_until(lambda: len(cmds[1]) == len(cmds[2]) == 2, 10.0), procs.output(node)
+    code, log = procs.stop(node, signal.SIGTERM, ros, 20.0)
+    assert code == 0 and "Traceback" not in log, log
+    buf = ReplayBuffer.load(out / "buffer.npz")
+    assert len(buf) == 2
+    for slot in np.flatnonzero(buf.valid):
+        g = int(buf.obs["image"][slot, 0, 0, 0]) // 100  # the graph of o_0
+        np.testing.assert_array_equal(buf.obs["image"][slot + 1], frames[g][1])  # its o_1
+        assert buf.rewards[slot] == reward[g] and buf.truncated[slot]
+        np.testing.assert_array_equal(buf.mpc_actions[slot], mpc[g])
