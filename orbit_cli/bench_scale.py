@@ -20,8 +20,10 @@ NO_UPDATES = 10**9
 def bench_scale(steps: int = 300, scene: str = "paper",
                 max_actors: int | None = None) -> dict[str, Any]:
     """For 0 (the single process) up to ``max_actors`` (default: the cores) rollout actors:
-    ``train_*``, a training run (one update per collected step) and ``collect_steps_per_s``,
-    the same without updates (what the actors can collect). Each times ``steps`` env steps
+    ``train_*``, a training run (one update per collected step; ``train_other_ms_per_step``:
+    the learner's wall time per step besides its updates, i.e. collecting (0 actors) or
+    waiting for and taking in the actors' chunks) and ``collect_steps_per_s``, the same
+    without updates (what the actors can collect). Each times ``steps`` env steps
     after an untimed warm-up of at least one episode and LEARNING_STARTS stored steps
     (Ray's start, the actors' MPC builds).
     Prints the table; returns it with the learner's pure update rate for reference."""
@@ -39,6 +41,8 @@ def bench_scale(steps: int = 300, scene: str = "paper",
                             warmup_steps=LEARNING_STARTS)
         rows.append({"actors": n, "train_steps_per_s": train["loop_steps_per_s"],
                      "train_updates_per_s": train["loop_updates_per_s"],
+                     "train_update_ms": train["update_ms"],
+                     "train_other_ms_per_step": train["collect_ms_per_step"],
                      "collect_steps_per_s": collect["loop_steps_per_s"],
                      "collect_ms_per_step": 1e3 / collect["loop_steps_per_s"]})
     pure = bench_updates(threads=1, n_updates=40)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from orbit_policy.config import PolicyConfig
 from orbit_trainer.config import ConfigError, DDPGConfig, ScaleConfig, TrainConfig
@@ -107,6 +108,8 @@ def test_two_actors_feed_one_learner_and_the_run_resumes(local_ray, short_scene,
     assert [r["return"] for r in rows(tmp_path / "again" / "episodes.csv")] == \
         [r["return"] for r in log]
     assert again.agent.num_updates == first.agent.num_updates
+    ours, theirs = (load_file(d / "last.safetensors") for d in (out, tmp_path / "again"))
+    assert all(torch.equal(ours[k], theirs[k]) for k in ours)
     # A new trainer resumes the run from its checkpoint.
     second = run_actors(short_scene, out, 6, actors=2)
     assert second.agent.num_updates > first.agent.num_updates
