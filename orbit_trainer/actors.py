@@ -43,6 +43,7 @@ import torch
 from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
 from torch import Tensor
 
+from orbit_msgs_py.validate import clip_text
 from orbit_policy.config import PolicyConfig
 from orbit_trainer.config import DDPGConfig, ScaleConfig, TrainConfig
 from orbit_trainer.ddpg import DDPGAgent
@@ -63,6 +64,9 @@ SCALE_KEYS = ("dropped_episodes", "dropped_steps", "actor_restarts")
 """Columns episodes.csv gains with actors."""
 RETRY_S = 0.2
 """Pause before a request is sent again to an actor Ray reports unavailable (restarting)."""
+RESTART_TIMEOUT_S = 300.0
+"""How long an actor's requests may keep failing (a restart takes seconds) before the run
+stops."""
 
 
 def episode_seed(seed: int, actor: int, session: int, k: int) -> int:
@@ -145,8 +149,9 @@ class ActorTrainer(Trainer):
         self.open_seed: list[int | None] = [None] * n
         self.started = [0] * n
         self.instance: list[str | None] = [None] * n
-        self.lost = [False] * n
-        """A request of the actor failed since its last chunk: its next one starts afresh."""
+        self.failing_since: list[float | None] = [None] * n
+        """When the actor's first request failed since its last chunk (None: none failed);
+        while set, its requests start a new episode."""
         self.deaths = [0] * n
         """Restarts of each actor seen (a chunk from a new actor process)."""
         self.dropped_episodes = self.dropped_steps = 0
@@ -199,7 +204,8 @@ class ActorTrainer(Trainer):
 
     def submit(self, i: int) -> None:
         self.inflight[i] = self.actors[i].collect.remote(
-            self._weights, self._version, self.offer(i), self.scale.chunk_steps, self.lost[i])
+            self._weights, self._version, self.offer(i), self.scale.chunk_steps,
+            self.failing_since[i] is not None)
 
     def drop(self, i: int, why: str) -> None:
         """Forget actor ``i``'s partial episode (counted)."""
@@ -213,18 +219,23 @@ class ActorTrainer(Trainer):
     def receive(self, i: int) -> Chunk | None:
         """Actor ``i``'s chunk, its next request sent; None when the request failed (the
         actor died and is being restarted by Ray, or was unreachable), and then the next
-        request starts a new episode. RuntimeError when the actor is dead for good (it died
-        more than ``max_restarts`` times)."""
+        request starts a new episode. RuntimeError when the actor is dead for good (its
+        constructor failed, or it died more than ``max_restarts`` times) or has not answered
+        for RESTART_TIMEOUT_S."""
         try:
             chunk: Chunk = ray.get(self.inflight[i])
         except RayActorError as exc:
-            if isinstance(exc, ActorDiedError) and self.deaths[i] >= self.scale.max_restarts:
-                raise RuntimeError(f"rollout actor {i} died after {self.deaths[i]} restarts "
-                                   f"(max_restarts {self.scale.max_restarts}); resume from "
-                                   "the last checkpoint") from exc
-            if not self.lost[i]:
+            now = time.monotonic()
+            if self.failing_since[i] is None:
+                self.failing_since[i] = now
                 log.warning("actor %d: a request failed (%s); retrying", i, type(exc).__name__)
-            self.lost[i] = True
+            dead = isinstance(exc, ActorDiedError) and (
+                exc.actor_init_failed or self.deaths[i] >= self.scale.max_restarts)
+            if dead or now - self.failing_since[i] > RESTART_TIMEOUT_S:
+                raise RuntimeError(f"rollout actor {i} is lost after {self.deaths[i]} restarts "
+                                   f"(max_restarts {self.scale.max_restarts}): "
+                                   f"{clip_text(exc)}; resume from the last checkpoint"
+                                   ) from exc
             if isinstance(exc, ActorUnavailableError):
                 time.sleep(RETRY_S)
             self.submit(i)
@@ -234,9 +245,9 @@ class ActorTrainer(Trainer):
         self.instance[i] = chunk.instance
         if chunk.seed == self.offer(i):
             self.started[i] += 1
-        if self.lost[i] or self.open_seed[i] not in (None, chunk.seed):
+        if self.failing_since[i] is not None or self.open_seed[i] not in (None, chunk.seed):
             self.drop(i, "lost a request or was restarted")
-        self.lost[i] = False
+        self.failing_since[i] = None
         self.open_seed[i] = None if chunk.stats else chunk.seed
         self.pending[i].extend(chunk.steps)
         self.teacher_fallbacks += chunk.teacher_fallbacks

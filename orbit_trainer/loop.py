@@ -572,6 +572,10 @@ def make_trainer(cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig,
         raise ConfigError("--device cuda: torch sees no CUDA device here")
     if scale.actors == 0:
         return Trainer(cfg, ddpg, policy, device=scale.device)
-    from orbit_trainer.actors import ActorTrainer
+    try:
+        from orbit_trainer.actors import ActorTrainer
+    except ImportError as exc:
+        raise ConfigError(f"--actors {scale.actors} needs Ray: pip install -e '.[scale]' "
+                          f"({exc})") from None
 
     return ActorTrainer(cfg, ddpg, policy, scale)

@@ -134,6 +134,23 @@ def test_a_killed_actor_is_restarted_and_its_episode_dropped(local_ray, short_sc
     assert len(trainer.buffer) == trainer.env_steps  # nothing of the dropped episode stored
 
 
+def test_an_actor_dead_for_good_stops_the_run(local_ray, short_scene, tmp_path):
+    from orbit_trainer.actors import ActorTrainer
+
+    trainer = ActorTrainer(*configs(short_scene, tmp_path / "run", 4),
+                           ScaleConfig(actors=1, max_restarts=0))
+    with pytest.raises(RuntimeError, match="rollout actor 0 is lost after 0 restarts"):
+        trainer.train(progress=False, on_episode=lambda t: local_ray.kill(t.actors[0]))
+    assert rows(tmp_path / "run" / "episodes.csv")[0]["episode"] == "1"  # checkpointed
+
+
+def test_actors_without_ray_is_a_config_error(short_scene, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    monkeypatch.delitem(sys.modules, "orbit_trainer.actors", raising=False)
+    with pytest.raises(ConfigError, match=r"--actors 2 needs Ray: pip install -e '\.\[scale\]'"):
+        make_trainer(*configs(short_scene, tmp_path / "run", 1), ScaleConfig(actors=2))
+
+
 def test_broadcast_weights_change_an_actors_actions(local_ray, short_scene, tmp_path):
     from orbit_trainer.actors import RolloutActor
 
