@@ -424,7 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="Every option left out takes its value from --config, else the "
                               "default of TrainConfig, DDPGConfig or PolicyConfig "
                               "(orbit_trainer/config.py, orbit_policy/config.py); a run's "
-                              "config.json lists them all.")
+                              "config.json lists them all. --actors, --ray-address, "
+                              "--broadcast-every and --device (ScaleConfig: how the run is "
+                              "spread, docs/scale.md) are not part of it.")
     t.add_argument("--scene")
     t.add_argument("--scenes", choices=["fixed", "random"],
                    help="random: a generated scene per episode (evaluation stays on --scene)")
