@@ -43,7 +43,6 @@ import torch
 from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
 from torch import Tensor
 
-from orbit_msgs_py.validate import clip_text
 from orbit_policy.config import PolicyConfig
 from orbit_trainer.config import DDPGConfig, ScaleConfig, TrainConfig
 from orbit_trainer.ddpg import DDPGAgent
@@ -233,8 +232,8 @@ class ActorTrainer(Trainer):
                 exc.actor_init_failed or self.deaths[i] >= self.scale.max_restarts)
             if dead or now - self.failing_since[i] > RESTART_TIMEOUT_S:
                 raise RuntimeError(f"rollout actor {i} is lost after {self.deaths[i]} restarts "
-                                   f"(max_restarts {self.scale.max_restarts}): "
-                                   f"{clip_text(exc)}; resume from the last checkpoint"
+                                   f"(max_restarts {self.scale.max_restarts}, "
+                                   f"{type(exc).__name__}); resume from the last checkpoint"
                                    ) from exc
             if isinstance(exc, ActorUnavailableError):
                 time.sleep(RETRY_S)

@@ -286,11 +286,11 @@ class TrainerNode(OrbitNode):
             ns, since = link.waiting
             age = time.perf_counter() - since
             if age > self.teacher_timeout:
+                topic = self.resolve_topic_name(link.prefix + TOPICS["teacher_cmd_vel"].name)
                 self.get_logger().warn(
-                    f"{link.prefix}step at {codecs.ns_to_sec(ns):.1f} s waits for "
-                    f"{link.prefix}teacher/cmd_vel for {age:.1f} s (is the teacher running? "
-                    "wait_for_teacher:=false acts without)",
-                    throttle_duration_sec=WARN_THROTTLE_S)
+                    f"{link.prefix}step at {codecs.ns_to_sec(ns):.1f} s waits for {topic} for "
+                    f"{age:.1f} s (is the teacher running? wait_for_teacher:=false acts "
+                    "without)", throttle_duration_sec=WARN_THROTTLE_S)
 
     # --- acting and learning ------------------------------------------------------------------
 
