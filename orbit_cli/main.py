@@ -167,9 +167,15 @@ def cmd_scenes(args: argparse.Namespace) -> int:
     if args.seed is None:
         print("orbit scenes generate: --seed is required", file=sys.stderr)
         return 2
-    scene = generate_scene(args.seed)
+    gen = None
+    if args.config:
+        from orbit_trainer.config import build_configs, load_config_file
+
+        gen = build_configs(load_config_file(args.config), {})["train"].generator
+    scene = generate_scene(args.seed, gen)
     text = scene_to_toml(scene, f"generate_scene(seed={args.seed}): orbit scenes generate "
-                                f"--seed {args.seed}")
+                                f"--seed {args.seed}"
+                                + (f" --config {args.config}" if args.config else ""))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(text)
     print(json.dumps({"out": args.out, "boxes": len(scene.boxes), "starts": len(scene.starts),
@@ -662,6 +668,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("scenes", help="write a generated scene file, or the dev suite's files")
     sc.add_argument("action", choices=["generate", "suite", "visual-suite", "shot-suites"])
     sc.add_argument("--seed", type=int, help="generate: the generator's seed")
+    sc.add_argument("--config", help="generate: draw from the distribution of this orbit train "
+                                     "--config file (its train.generator)")
     sc.add_argument("--out", required=True,
                     help="generate: scene file to write (.toml); suite, visual-suite: its folder; "
                          "shot-suites: the folder of one folder per shot")

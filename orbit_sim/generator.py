@@ -48,6 +48,10 @@ class GeneratorConfig:
     """Share of the boxes placed next to the orbit circle (inside or outside it)."""
     approach_share: float = 0.35
     """Share of the boxes placed between a start and the orbit circle, near the line in."""
+    orbit_block_share: float = 0.0
+    """Share of the boxes placed on the orbit circle, across the UAV's path (the teacher flies
+    round or over them, as in the jittered paper scene); the rest of the shares go anywhere.
+    0 keeps the orbit clear, the draws unchanged."""
     box_half_xy: tuple[float, float] = (0.4, 1.5)
     """Half size of a box along x and along y (m), drawn separately."""
     box_half_z: tuple[float, float] = (0.75, 2.5)
@@ -91,11 +95,11 @@ class GeneratorConfig:
                 raise ValueError(f"{name} must be a range 0 <= low <= high, got {(low, high)}")
         if self.radius[0] <= 0 or self.starts[0] < 1 or self.max_boxes < 0 or self.tries < 1:
             raise ValueError("radius must be > 0, starts >= 1, max_boxes >= 0 and tries >= 1")
-        for name in ("near_orbit_share", "approach_share", "jitter_share"):
+        for name in ("near_orbit_share", "approach_share", "orbit_block_share", "jitter_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1]")
-        if self.near_orbit_share + self.approach_share > 1.0:
-            raise ValueError("near_orbit_share + approach_share must be <= 1")
+        if self.near_orbit_share + self.approach_share + self.orbit_block_share > 1.0:
+            raise ValueError("near_orbit_share + approach_share + orbit_block_share must be <= 1")
 
 
 @lru_cache(maxsize=8)
@@ -157,13 +161,13 @@ def _rect_gap(box: Box, p: np.ndarray) -> float:
     return _box_point_distance(box, np.array([p[0], p[1], 0.0]), planar=True)
 
 
-def _fits(box: Box, scene: SceneConfig, cfg: GeneratorConfig, jitter: float) -> bool:
+def _fits(box: Box, scene: SceneConfig, cfg: GeneratorConfig, jitter: float, kind: str) -> bool:
     slack = jitter * math.sqrt(2.0)
     x0, x1, y0, y1, _ = scene.arena
     c = scene.orbit_center
     if not (x0 < box.center[0] < x1 and y0 < box.center[1] < y1):
         return False
-    if _gap_to_circle(box, c, abs(scene.orbit.radius)) < (
+    if kind != "block" and _gap_to_circle(box, c, abs(scene.orbit.radius)) < (
             scene.uav_radius + cfg.orbit_clearance + slack):
         return False
     if _rect_gap(box, np.array(scene.target.position)) < (
@@ -192,6 +196,9 @@ def _draw_box(rng: np.random.Generator, cfg: GeneratorConfig, scene: SceneConfig
         dist = max(r + side * (reach + rng.uniform(0.0, 1.5)), 0.0)
         ang = rng.uniform(-math.pi, math.pi)
         xy = c + dist * np.array([math.cos(ang), math.sin(ang)])
+    elif kind == "block":
+        ang = rng.uniform(-math.pi, math.pi)
+        xy = c + (r + rng.uniform(-0.5, 0.5)) * np.array([math.cos(ang), math.sin(ang)])
     elif kind == "approach":
         start = np.array(scene.starts[int(rng.integers(len(scene.starts)))])
         u = rng.uniform(0.0, 1.0)
@@ -227,14 +234,16 @@ def generate_scene(seed: int, cfg: GeneratorConfig | None = None) -> SceneConfig
         orbit=shot, starts=_draw_starts(rng, cfg, base, subject), start_altitude=start_alt,
         boxes=(), jitter=jitter)
     n = int(rng.integers(0, cfg.max_boxes + 1))
-    kinds = rng.choice(["orbit", "approach", "anywhere"], size=n,
-                       p=[cfg.near_orbit_share, cfg.approach_share,
-                          1.0 - cfg.near_orbit_share - cfg.approach_share])
+    anywhere = 1.0 - cfg.near_orbit_share - cfg.approach_share - cfg.orbit_block_share
+    # "block" last: with a 0 share the draws are those of the generator before it existed
+    kinds = rng.choice(["orbit", "approach", "anywhere", "block"], size=n,
+                       p=[cfg.near_orbit_share, cfg.approach_share, anywhere,
+                          cfg.orbit_block_share])
     boxes: list[Box] = []
     for kind in kinds:
         for _ in range(cfg.tries):
             box = _draw_box(rng, cfg, scene, str(kind))
-            if _fits(box, scene, cfg, jitter):
+            if _fits(box, scene, cfg, jitter, str(kind)):
                 boxes.append(box)
                 break
     scene = dataclasses.replace(scene, boxes=tuple(boxes))

@@ -231,6 +231,28 @@ def test_env_draws_a_new_scene_per_reset():
         env.close()
 
 
+def test_orbit_blocking_boxes_cross_the_circle_and_the_teacher_flies_round_them():
+    from orbit_mpc.teacher import MPCTeacher
+
+    blocking = GeneratorConfig(near_orbit_share=0.0, approach_share=0.0, orbit_block_share=1.0)
+    scenes = [generate_scene(seed, blocking) for seed in range(40)]  # each validated inside
+    crossing = [s for s in scenes for b in s.boxes
+                if _gap_to_circle(b, s.orbit_center, abs(s.orbit.radius)) < s.uav_radius]
+    assert len(crossing) >= 20
+    assert [generate_scene(seed) for seed in range(20)] == [
+        generate_scene(seed, GeneratorConfig(orbit_block_share=0.0)) for seed in range(20)]
+    scene = crossing[0]
+    env = OrbitEnv(scene)
+    teacher = MPCTeacher.for_scene(scene)
+    try:
+        _, info = env.reset(seed=0)
+        for _ in range(60):
+            _, _, terminated, _, info = env.step(teacher.act(info["ground_truth"]))
+            assert not terminated and not info["collision"]
+    finally:
+        env.close()
+
+
 def test_random_appearance_flies_each_look_with_the_appearance_tracker():
     from orbit_sim.appearance_tracker import AppearanceTracker
 
