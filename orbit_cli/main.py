@@ -256,6 +256,7 @@ def cmd_experiment_general(args: argparse.Namespace) -> int:
                         suite=args.suite, suite_every=args.suite_every,
                         runs=args.runs or GeneralConfig.runs, out=args.out or GeneralConfig.out,
                         jobs=args.jobs, install=args.install_default,
+                        train_config=args.train_config,
                         **ddpg_options(args, GeneralConfig))
     result = run(cfg, train=not args.report_only)
     print(json.dumps({"runs": {r["run"]: {k: r[k] for k in ("episodes", "ratio_to_mpc",
@@ -601,6 +602,9 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--suite", default=GeneralConfig.suite, help="general: the dev suite")
     x.add_argument("--suite-every", type=int, default=GeneralConfig.suite_every,
                    help="general: dev-suite evaluation period of the runs (episodes)")
+    x.add_argument("--train-config",
+                   help="general: an orbit train --config file every run also takes (e.g. "
+                        "results/general/blocking.yaml, another scene distribution)")
     x.add_argument("--per-shot", action="store_true",
                    help="shots: one policy per shot and seed instead of one for all shots")
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)

@@ -197,6 +197,10 @@ class GeneralConfig:
     """Reset seed of each suite scene's first episode."""
     suite_max_steps: int | None = None
     """Override of the suite scenes' episode length (tests); None keeps the files'."""
+    train_config: str | None = None
+    """An ``orbit train --config`` file every run also takes, under the experiment's own
+    settings (which win): e.g. ``results/general/blocking.yaml`` for another scene
+    distribution (``train.generator``). None: the defaults."""
     runs: str = "runs/general"
     """Where the run directories and the MPC's suite cache go."""
     out: str = "results/general"
@@ -224,6 +228,7 @@ class GeneralConfig:
         seed and out, which :func:`run_trainings` adds)."""
         c = self.curve()
         return ("--scenes", "random", *self.train_args(inputs),
+                *(("--config", self.train_config) if self.train_config else ()),
                 "--suite", c.suite, "--suite-every", str(c.every), "--suite-cache", c.cache,
                 "--suite-seed", str(c.seed),
                 *(("--suite-max-steps", str(c.max_steps)) if c.max_steps else ()))

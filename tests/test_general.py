@@ -18,7 +18,7 @@ from orbit_mpc.teacher import MPCTeacher
 from orbit_policy.config import PolicyConfig
 from orbit_sim.scene import SceneError
 from orbit_trainer import general
-from orbit_trainer.config import DDPGConfig, TrainConfig, build_configs
+from orbit_trainer.config import DDPGConfig, TrainConfig, build_configs, load_config_file
 from orbit_trainer.general import GeneralConfig, SuiteCurve, SuiteCurveConfig, pending, run
 from orbit_trainer.loop import Trainer, config_changes, run_config
 
@@ -31,7 +31,7 @@ def run_configs(cfg: GeneralConfig, index: int) -> dict:
     args = build_parser().parse_args(["train", "--scene", cfg.scene, "--episodes",
                                       str(spec.episodes), "--seed", str(spec.seed), "--out",
                                       "x", *spec.args])
-    c = build_configs({}, train_flags(args))
+    c = build_configs(load_config_file(args.config) if args.config else {}, train_flags(args))
     return run_config(c["train"], c["ddpg"], c["policy"])
 
 
@@ -45,6 +45,10 @@ def test_seed0_has_the_settings_of_the_leads_run_and_the_image_only_variant_diff
     assert config_changes(lead, run_configs(cfg, 0)) == []
     assert config_changes(lead, run_configs(cfg, 1)) == [
         'policy.inputs ["image", "shot", "shot_lag", "altitude"] -> ["image"]']
+    blocking = GeneralConfig(seeds=(0,), train_config="results/general/blocking.yaml")
+    assert config_changes(lead, run_configs(blocking, 0)) == [
+        "train.generator.near_orbit_share 0.35 -> 0.2",
+        "train.generator.orbit_block_share 0.0 -> 0.25"]
 
 
 def rows(path: Path) -> list[dict[str, str]]:
