@@ -85,6 +85,10 @@ class GeneratorConfig:
     own stream of the seed, so the geometry of every draw is the same either way), and fly the
     camera yaw with the operator-initialised appearance tracker (the colour tracker knows only
     the paper's orange); False: today's look and tracker."""
+    appearance_share: float = 1.0
+    """With ``appearance``: the share of the scenes that get a random look (decided on a stream
+    of their own, so the looks drawn do not change with it); the rest keep today's look and
+    tracker, as domain randomisation keeps the nominal case in the mix."""
 
     def __post_init__(self) -> None:
         for name in ("box_half_xy", "box_half_z", "radius", "speed", "start_distance", "starts",
@@ -95,7 +99,8 @@ class GeneratorConfig:
                 raise ValueError(f"{name} must be a range 0 <= low <= high, got {(low, high)}")
         if self.radius[0] <= 0 or self.starts[0] < 1 or self.max_boxes < 0 or self.tries < 1:
             raise ValueError("radius must be > 0, starts >= 1, max_boxes >= 0 and tries >= 1")
-        for name in ("near_orbit_share", "approach_share", "orbit_block_share", "jitter_share"):
+        for name in ("near_orbit_share", "approach_share", "orbit_block_share", "jitter_share",
+                     "appearance_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1]")
         if self.near_orbit_share + self.approach_share + self.orbit_block_share > 1.0:
@@ -247,7 +252,8 @@ def generate_scene(seed: int, cfg: GeneratorConfig | None = None) -> SceneConfig
                 boxes.append(box)
                 break
     scene = dataclasses.replace(scene, boxes=tuple(boxes))
-    if cfg.appearance:
+    share_draw = np.random.default_rng([seed, APPEARANCE_STREAM, 1]).random()
+    if cfg.appearance and share_draw < cfg.appearance_share:
         look = random_appearance(np.random.default_rng([seed, APPEARANCE_STREAM]))
         scene = dataclasses.replace(
             scene, appearance=look,

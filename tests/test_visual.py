@@ -166,6 +166,14 @@ def test_generator_draws_appearance_only_when_asked():
     assert dataclasses.replace(looks, appearance=None, calibration=None,
                                camera=plain.camera) == dataclasses.replace(plain, calibration=None)
     assert looks == generate_scene(5, GeneratorConfig(appearance=True))
+    half = GeneratorConfig(appearance=True, appearance_share=0.5)
+    mixed = [generate_scene(seed, half) for seed in range(12)]
+    plain_ones = [s for s in mixed if s.appearance is None]
+    assert 0 < len(plain_ones) < len(mixed)
+    assert all(s.camera.tracker == "color" for s in plain_ones)
+    for seed, scene in enumerate(mixed):  # a drawn look is the one the full share draws
+        if scene.appearance is not None:
+            assert scene == generate_scene(seed, GeneratorConfig(appearance=True))
     assert looks.calibration is not None
 
 
