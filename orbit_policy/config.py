@@ -6,7 +6,8 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from orbit_policy.observation import IMAGE_ONLY, canonical_inputs
+from orbit_policy.observation import IMAGE_ONLY, canonical_inputs, spec_shape
+from orbit_policy.shot import ShotDeclaration, registered_shots, shot_declaration, shot_type_size
 
 TRUNKS = ("small", "nature")
 RECURRENT = ("none", "gru", "lstm")
@@ -41,6 +42,14 @@ class PolicyConfig:
     in the canonical order; the image is always one. Default: the image only (the paper's).
     Each vector key's features join the (recurrent) image features before both heads."""
 
+    shots: ShotDeclaration = ()
+    """The shot types the ``shot_type`` input tells apart, each with its further parameters
+    and their defaults in the type's order (a config file: ``{chase: {angle_deg: 0.0},
+    orbit: {}}``); it fixes that input's length (:func:`orbit_policy.shot.shot_type_size`).
+    Left empty with ``shot_type`` among the inputs: every type registered where the config
+    is made (:func:`orbit_policy.shot.registered_shots`; with orbit_sim imported, its shot
+    modules'). Stays empty without ``shot_type``."""
+
     def __post_init__(self) -> None:
         if self.trunk not in TRUNKS:
             raise ValueError(f"trunk must be one of {TRUNKS}, got {self.trunk!r}")
@@ -68,6 +77,22 @@ class PolicyConfig:
         if isinstance(self.inputs, str) or not isinstance(self.inputs, (tuple, list)):
             raise ValueError(f"inputs must be a tuple of observation keys, got {self.inputs!r}")
         object.__setattr__(self, "inputs", canonical_inputs(self.inputs))
+        shots = shot_declaration(self.shots)
+        if "shot_type" in self.inputs:
+            shots = shots or registered_shots()
+        elif shots:
+            raise ValueError("shots declares the shot_type input's types: add shot_type to "
+                             "the inputs or leave shots empty")
+        object.__setattr__(self, "shots", shots)
+
+    @property
+    def shot_type_size(self) -> int:
+        """Length of the ``shot_type`` input (0 without it)."""
+        return shot_type_size(self.shots) if self.shots else 0
+
+    def input_shape(self, key: str) -> tuple[int, ...]:
+        """The shape of one step's value of input ``key``."""
+        return spec_shape(key, self.image_size, self.shot_type_size)
 
     @property
     def vector_inputs(self) -> tuple[str, ...]:
@@ -79,6 +104,7 @@ class PolicyConfig:
         d = asdict(self)
         d["action_high"] = list(self.action_high)
         d["inputs"] = list(self.inputs)
+        d["shots"] = {name: dict(params) for name, params in self.shots}
         return d
 
     @classmethod

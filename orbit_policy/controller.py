@@ -30,7 +30,8 @@ def batch_of(cfg: PolicyConfig, obs: Observation) -> dict[str, np.ndarray]:
     """The declared keys of one observation, checked, as a batch of one (writable and
     contiguous, as ``torch.from_numpy`` wants them); the other keys are not looked at."""
     return {k: np.ascontiguousarray(v[None]) if v.flags.writeable else np.array(v[None])
-            for k, v in check_observation(obs, cfg.inputs, cfg.image_size).items()}
+            for k, v in check_observation(obs, cfg.inputs, cfg.image_size,
+                                                 cfg.shot_type_size).items()}
 
 
 class PolicyController:

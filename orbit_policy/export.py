@@ -35,7 +35,7 @@ from orbit_policy.checkpoint import atomic_write, load_policy
 from orbit_policy.config import PolicyConfig
 from orbit_policy.controller import batch_of
 from orbit_policy.nets import Actor
-from orbit_policy.observation import OBSERVATION, Observation, spec_shape
+from orbit_policy.observation import OBSERVATION, Observation
 
 FORMATS = ("torchscript", "onnx")
 SIDECAR_FORMAT = "orbit-policy-export"
@@ -109,7 +109,7 @@ def dynamic_axes(cfg: PolicyConfig) -> dict[str, dict[int, str]]:
 
 
 def _write(module: Exportable, cfg: PolicyConfig, fmt: str, out: Path) -> None:
-    example = (*(torch.zeros(1, *spec_shape(k, cfg.image_size),
+    example = (*(torch.zeros(1, *cfg.input_shape(k),
                              dtype=getattr(torch, OBSERVATION[k].dtype)) for k in cfg.inputs),
                *(torch.from_numpy(z) for z in zero_state(cfg)))
     with warnings.catch_warnings(), torch.no_grad():
@@ -176,7 +176,7 @@ def _runner(path: Path, fmt: str, cfg: PolicyConfig, threads: int | None) -> Run
 
 
 CHECK_SCALE = {"shot": (8.0, 4.0, 2.0), "altitude": (4.0,), "velocity": (2.0, 2.0, 1.0),
-               "heading": (1.0, 1.0)}
+               "heading": (1.0, 1.0), "shot_type": (1.0,)}
 """Spread of the check's values of the vector keys (about their flown range)."""
 
 
@@ -190,7 +190,7 @@ def check_observations(cfg: PolicyConfig, images: np.ndarray) -> dict[str, np.nd
         if k == "shot_lag":
             out[k] = np.linspace(-np.pi, np.pi, n, dtype=np.float32)[:, None]
         else:
-            out[k] = (rng.uniform(-1, 1, (n, *OBSERVATION[k].shape))
+            out[k] = (rng.uniform(-1, 1, (n, *cfg.input_shape(k)))
                       * np.asarray(CHECK_SCALE[k])).astype(np.float32)
     return {k: v for k, v in out.items() if k in cfg.inputs}
 
@@ -246,7 +246,7 @@ def export_policy(checkpoint: str | os.PathLike[str], fmt: str, out: str | os.Pa
         "scene": meta.get("scene", {}),
         "source": {"path": str(Path(checkpoint).resolve()), "file_sha256": file_sha256(checkpoint),
                    "weights_sha256": meta.get("sha256")},
-        "inputs": {**{k: ["B", *spec_shape(k, s)] for k in cfg.inputs},
+        "inputs": {**{k: ["B", *cfg.input_shape(k)] for k in cfg.inputs},
                    **{f"{n}_in": [1, "B", cfg.hidden] for n in names}},
         "outputs": {"action": ["B", 3], **{f"{n}_out": [1, "B", cfg.hidden] for n in names}},
         "check": {"images": len(images), "source": image_source, "max_abs_diff": diff},

@@ -5,7 +5,8 @@ declares (``PolicyConfig.inputs``), as stored: each value of shape (B, *spec) fo
 steps or (B, T, *spec) for sequences. One extractor per key, as Stable-Baselines3's
 CombinedExtractor: the conv trunk (``encoder``) for the uint8 RGB image (converted to float in
 [0, 1] inside it), followed by the recurrent layer if any; a fixed, parameter-free one for each
-vector key (:class:`AngleFeatures` for the shot lag, :class:`ScaledFeatures` otherwise). The
+vector key (:class:`AngleFeatures` for the shot lag, :class:`ScaledFeatures` otherwise: the
+shot type's one-hot as it is, its parameters divided by :data:`SHOT_PARAM_SCALE`). The
 features are concatenated, image first, then the vector keys in the canonical order, before the
 MLP head. Every forward returns `(output, hidden)`; for non-recurrent nets the hidden state is
 passed through unchanged (normally None).
@@ -19,7 +20,6 @@ import torch
 from torch import Tensor, nn
 
 from orbit_policy.config import PolicyConfig
-from orbit_policy.observation import OBSERVATION
 
 Hidden = Tensor | tuple[Tensor, Tensor] | None
 
@@ -30,6 +30,9 @@ TRUNK_SPECS: dict[str, tuple[tuple[int, int, int], ...]] = {
     "nature": ((32, 8, 4), (64, 4, 2), (64, 3, 1)),  # Mnih et al. 2015
 }
 FINAL_INIT = 3e-3  # output layers start near zero (Lillicrap et al. 2016)
+SHOT_PARAM_SCALE = 10.0
+"""Typical magnitude of a shot type's further parameters (m or deg: the Fly-by's start and
+end, -10 and 10 m by default; the Chase's angle, tens of degrees)."""
 
 
 class Encoder(nn.Module):
@@ -102,9 +105,13 @@ class ScaledFeatures(nn.Module):
 
 def vector_extractor(name: str, cfg: PolicyConfig) -> nn.Module:
     """The extractor of vector key ``name``: typical magnitudes are the widest shot of the
-    scene generator (radius, altitude 10 m, speed 3 m/s) and the action bound."""
+    scene generator (radius, altitude 10 m, speed 3 m/s), the action bound, and for the shot
+    type 1 per type and :data:`SHOT_PARAM_SCALE` per parameter."""
     if name == "shot_lag":
         return AngleFeatures()
+    if name == "shot_type":
+        n = len(cfg.shots)
+        return ScaledFeatures((1.0,) * n + (SHOT_PARAM_SCALE,) * (cfg.shot_type_size - n))
     scale = {"shot": (10.0, 10.0, 3.0), "altitude": (10.0,), "velocity": cfg.action_high,
              "heading": (1.0, 1.0)}[name]
     return ScaledFeatures(scale)
@@ -117,6 +124,7 @@ class VectorFeatures(nn.Module):
     def __init__(self, cfg: PolicyConfig) -> None:
         super().__init__()
         self.extractors = nn.ModuleDict({k: vector_extractor(k, cfg) for k in cfg.vector_inputs})
+        self.shapes = {k: cfg.input_shape(k) for k in cfg.vector_inputs}
         self.out_dim = sum(m.out_dim for m in self.extractors.values())
 
     def forward(self, features: Tensor, obs: Mapping[str, Tensor]) -> Tensor:
@@ -126,7 +134,7 @@ class VectorFeatures(nn.Module):
         parts = [features]
         for name, extract in self.extractors.items():
             x = obs.get(name)
-            shape = (*features.shape[:-1], *OBSERVATION[name].shape)
+            shape = (*features.shape[:-1], *self.shapes[name])
             if x is None or tuple(x.shape) != shape:
                 got = None if x is None else tuple(x.shape)
                 raise ValueError(f"this policy takes {name!r} of shape {shape}, got {got}")

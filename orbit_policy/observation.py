@@ -41,6 +41,11 @@ OBSERVATION: dict[str, ObservationSpec] = {s.name: s for s in (
     ObservationSpec("shot", (3,), "float32", ("shot_command",),
                     "the commanded shot: signed radius (m, > 0 clockwise, PX4), altitude (m), "
                     "tangential speed (m/s)"),
+    ObservationSpec("shot_type", (1,), "float32", ("shot_command",),
+                    "the commanded shot's type, one-hot over the types the policy declares "
+                    "(PolicyConfig.shots), then that type's further parameters in its declared "
+                    "order, zero-padded (orbit_policy.shot.shot_type_vector); its length is "
+                    "the declaration's (1: the Orbit only)"),
     ObservationSpec("shot_lag", (1,), "float32", ("odom", "step_info"),
                     "onboard estimate of the reference's phase lead (rad, "
                     "orbit_policy.shot.ShotProgress): shot clock and heading"),
@@ -70,13 +75,16 @@ def canonical_inputs(keys: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     return tuple(k for k in OBSERVATION if k in keys)
 
 
-def spec_shape(name: str, image_size: int = 84) -> tuple[int, ...]:
-    """The shape of key ``name`` for a policy of ``image_size``."""
-    return (image_size, image_size, 3) if name == "image" else OBSERVATION[name].shape
+def spec_shape(name: str, image_size: int = 84, shot_type_size: int = 1) -> tuple[int, ...]:
+    """The shape of key ``name`` for a policy of ``image_size`` whose shot declaration gives
+    ``shot_type`` ``shot_type_size`` values (:func:`orbit_policy.shot.shot_type_size`)."""
+    if name == "image":
+        return (image_size, image_size, 3)
+    return (shot_type_size,) if name == "shot_type" else OBSERVATION[name].shape
 
 
 def check_observation(obs: Observation, keys: tuple[str, ...], image_size: int = 84,
-                      ) -> dict[str, np.ndarray]:
+                      shot_type_size: int = 1) -> dict[str, np.ndarray]:
     """The values of ``keys`` from ``obs``, each checked against its spec (shape, dtype,
     finite); ValueError naming the first key that is missing or wrong."""
     out = {}
@@ -84,7 +92,7 @@ def check_observation(obs: Observation, keys: tuple[str, ...], image_size: int =
         if name not in obs:
             raise ValueError(f"the observation has no {name!r} (it has {sorted(obs)})")
         value = np.asarray(obs[name])
-        spec, shape = OBSERVATION[name], spec_shape(name, image_size)
+        spec, shape = OBSERVATION[name], spec_shape(name, image_size, shot_type_size)
         if value.dtype != np.dtype(spec.dtype) or value.shape != shape:
             raise ValueError(f"observation {name!r} must be {spec.dtype} {shape}, got "
                              f"{value.dtype} {value.shape}")

@@ -7,6 +7,7 @@ Onboard code (standard library only): the simulator hands this estimate to the p
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -96,10 +97,88 @@ class ShotCommand:
         return (float(self.radius), float(self.altitude), float(self.speed))
 
 
+ShotDeclaration = tuple[tuple[str, tuple[tuple[str, float], ...]], ...]
+"""The shot types a policy tells apart (``PolicyConfig.shots``): each type's name with its
+further parameters and their defaults, in the type's declared order."""
+
+
+def shot_declaration(types: Any) -> ShotDeclaration:
+    """``types`` (a mapping type -> {param: default}, or its tuple form) as a
+    :data:`ShotDeclaration`; ValueError naming what is wrong."""
+    items = types.items() if isinstance(types, Mapping) else types
+    out = []
+    try:
+        for name, params in items:
+            pairs = params.items() if isinstance(params, Mapping) else params
+            out.append((str(name), tuple((str(k), float(v)) for k, v in pairs)))
+    except (TypeError, ValueError):
+        raise ValueError(f"shots must map shot types to their parameters' defaults, got "
+                         f"{str(types)[:80]}") from None
+    names = [n for n, _ in out]
+    if len(set(names)) != len(names):
+        raise ValueError(f"shots repeat a type: {names}")
+    for name, params in out:
+        keys = [k for k, _ in params]
+        if len(set(keys)) != len(keys) or not all(math.isfinite(v) for _, v in params):
+            raise ValueError(f"shots: {name}'s parameters must be distinct with finite "
+                             f"defaults, got {params}")
+    return tuple(out)
+
+
+def registered_shots() -> ShotDeclaration:
+    """Every shot type commands may name in this process (:data:`SHOT_PARAMS`), by name."""
+    return shot_declaration({n: SHOT_PARAMS[n] for n in sorted(SHOT_PARAMS)})
+
+
+def shot_type_size(shots: ShotDeclaration) -> int:
+    """Length of ``obs["shot_type"]``: one per type, then the longest parameter list."""
+    return len(shots) + max((len(p) for _, p in shots), default=0)
+
+
+def declared_problem(cmd: ShotCommand, shots: ShotDeclaration) -> str | None:
+    """Why a policy declaring ``shots`` cannot take ``cmd`` (a type or parameter it does not
+    know); None when it can."""
+    declared = dict(shots)
+    if cmd.shot not in declared:
+        return f"shot: the policy knows {list(declared)}, not {cmd.shot!r}"
+    unknown = sorted({k for k, _ in cmd.params} - {k for k, _ in declared[cmd.shot]})
+    if unknown:
+        return f"params: the policy's {cmd.shot} takes no {unknown}"
+    return None
+
+
+def shot_type_vector(cmd: ShotCommand, shots: ShotDeclaration) -> tuple[float, ...]:
+    """``obs["shot_type"]`` of ``cmd`` for a policy declaring ``shots``: one-hot over the
+    types, then the type's parameters in its declared order (a parameter the command leaves
+    out at the declared default), zero-padded; ValueError if ``cmd`` is not declared."""
+    problem = declared_problem(cmd, shots)
+    if problem is not None:
+        raise ValueError(problem)
+    names = [n for n, _ in shots]
+    given = dict(cmd.params)
+    params = [given.get(k, default) for k, default in dict(shots)[cmd.shot]]
+    onehot = [1.0 if n == cmd.shot else 0.0 for n in names]
+    return tuple(onehot + params + [0.0] * (shot_type_size(shots) - len(names) - len(params)))
+
+
+def declare_shot_types(shots: ShotDeclaration) -> None:
+    """Let commands name the types of ``shots`` (an onboard node knows no shot module: its
+    policy's declaration is what it can decode); ValueError if a type is already known with
+    other parameters."""
+    for name, params in shots:
+        known = SHOT_PARAMS.get(name)
+        if known is None:
+            register_shot_type(name, dict(params))
+        elif tuple(known.items()) != params:
+            raise ValueError(f"shot {name}: the policy declares {dict(params)}, this process "
+                             f"knows {known}")
+
+
 def shot_problem(cmd: ShotCommand, accel_max: float, z_min: float, z_max: float) -> str | None:
     """Why a scene with centripetal limit ``accel_max`` and altitude band (z_min, z_max)
-    cannot fly ``cmd`` (the checks of ``orbit_sim.scene.validate``); None when it can."""
-    if cmd.speed**2 / abs(cmd.radius) > accel_max + 1e-9:
+    cannot fly ``cmd`` (the checks of ``orbit_sim.scene.validate``; the centripetal one for an
+    Orbit only); None when it can."""
+    if cmd.shot == "orbit" and cmd.speed**2 / abs(cmd.radius) > accel_max + 1e-9:
         return (f"speed: v^2/r = {cmd.speed**2 / abs(cmd.radius):.2f} m/s^2 exceeds accel_max "
                 f"= {accel_max:g}")
     if not z_min < cmd.altitude < z_max:
