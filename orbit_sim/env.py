@@ -38,7 +38,16 @@ import numpy as np
 
 from orbit_mpc.frames import base_to_world
 from orbit_policy.observation import OBSERVATION, odometry_keys, spec_shape
-from orbit_policy.shot import ShotCommand, ShotProgress
+from orbit_policy.shot import (
+    ShotCommand,
+    ShotDeclaration,
+    ShotProgress,
+    declared_problem,
+    registered_shots,
+    shot_declaration,
+    shot_type_size,
+    shot_type_vector,
+)
 from orbit_sim.calibrate import calibrated
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
@@ -56,13 +65,15 @@ REFERENCE_HORIZON = 10
 """Steps of q_d handed to the teacher in ``info["ground_truth"].q_ref`` (the MPC horizon)."""
 
 
-def observation_space(image_size: int) -> gym.spaces.Dict:
-    """The Dict space of every onboard key, from the specs of :mod:`orbit_policy.observation`."""
+def observation_space(image_size: int, shots: ShotDeclaration) -> gym.spaces.Dict:
+    """The Dict space of every onboard key, from the specs of :mod:`orbit_policy.observation`
+    (``shot_type`` over the types ``shots`` declares)."""
     spaces = {}
     for name, spec in OBSERVATION.items():
         dtype = np.dtype(spec.dtype)
         low, high = (0, 255) if name == "image" else (-np.inf, np.inf)
-        spaces[name] = gym.spaces.Box(low, high, spec_shape(name, image_size), dtype)
+        shape = spec_shape(name, image_size, shot_type_size(shots))
+        spaces[name] = gym.spaces.Box(low, high, shape, dtype)
     return gym.spaces.Dict(spaces)
 
 
@@ -80,10 +91,13 @@ class OrbitEnv(gym.Env):
     def __init__(self, scene: SceneConfig | str = "paper", render_mode: str | None = None,
                  random_start: bool = True,
                  scene_sampler: Callable[[np.random.Generator], SceneConfig] | None = None,
-                 ) -> None:
+                 shots: ShotDeclaration | None = None) -> None:
         """``scene_sampler``, when given, draws a new scene from the env's seeded generator on
         every reset (randomised training); ``scene`` is then only the first one. Every drawn
-        scene must keep the camera size and the velocity limits (the spaces)."""
+        scene must keep the camera size and the velocity limits (the spaces). ``shots``: the
+        types ``obs["shot_type"]`` tells apart (``PolicyConfig.shots``; None: every
+        registered type, what ``PolicyConfig`` declares by default); a shot of another type
+        is refused (SceneError)."""
         self.scene = calibrated(load_scene(scene) if isinstance(scene, str) else scene)
         self.base_scene = self.scene
         """The scene as loaded or drawn, with its own shot (``scene`` flies the commanded one)."""
@@ -91,7 +105,9 @@ class OrbitEnv(gym.Env):
         self.random_start = random_start
         self.scene_sampler = scene_sampler
         n = self.scene.camera.size
-        self.observation_space = observation_space(n)
+        self.declared_shots = registered_shots() if shots is None else shot_declaration(shots)
+        """The shot types of ``obs["shot_type"]``."""
+        self.observation_space = observation_space(n, self.declared_shots)
         high = np.array(self.scene.velocity_limit, np.float32)
         self.action_space = gym.spaces.Box(-high, high, dtype=np.float32)
         self.world = World(self.scene)
@@ -153,6 +169,9 @@ class OrbitEnv(gym.Env):
         """Fly ``shot`` (None: the scene's) from the UAV's position: validated against the scene
         (:meth:`SceneConfig.with_shot`, SceneError naming the field), the reference restarted at
         the UAV's bearing, the shot clock and the shot lag reset."""
+        problem = declared_problem(shot or self.shot, self.declared_shots)
+        if problem is not None:
+            raise SceneError(f"the env's shot_type input cannot say it: {problem}")
         if shot is not None:
             self.scene = self.scene.with_shot(shot.radius, shot.altitude, shot.speed,
                                               shot=shot.shot, params=shot.params)
@@ -300,6 +319,7 @@ class OrbitEnv(gym.Env):
                              s_actual, s_measured, a_prev, a, self.shot_type.tracking_reward)
         lag = self.progress.lag(self.shot_t)
         obs = {"image": rgb, "shot": np.array(self.shot.vector(), np.float32),
+               "shot_type": np.array(shot_type_vector(self.shot, self.declared_shots), np.float32),
                "shot_lag": np.array([lag], np.float32),
                **odometry_keys(self.q[2], a, self.yaw)}
         info = {

@@ -40,7 +40,13 @@ import torch
 from torch import Tensor
 
 from orbit_policy.checkpoint import CheckpointError, atomic_write
-from orbit_policy.observation import IMAGE_ONLY, OBSERVATION, Observation, canonical_inputs
+from orbit_policy.observation import (
+    IMAGE_ONLY,
+    OBSERVATION,
+    Observation,
+    canonical_inputs,
+    spec_shape,
+)
 
 BUFFER_FORMAT = "orbit-replay"
 BUFFER_VERSION = 3
@@ -90,14 +96,17 @@ class ReplayBuffer:
         action_dim: int = 3,
         seed: int | None = None,
         keys: tuple[str, ...] = IMAGE_ONLY,
+        shot_type_size: int = 1,
     ) -> None:
         """``obs_shape`` is the image's; ``keys`` the observation keys stored (with the image;
-        the other keys' shapes are their specs')."""
+        the other keys' shapes are their specs', ``shot_type``'s ``shot_type_size``: the
+        policy's ``PolicyConfig.shot_type_size``)."""
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         self.capacity = capacity
         self.obs_shape = tuple(obs_shape)
         self.keys = canonical_inputs(keys)
+        self.shot_type_size = shot_type_size
         self.action_dim = action_dim
         n = capacity + 1
         self.obs = {k: np.zeros((n, *self.key_shape(k)), dtype=OBSERVATION[k].dtype)
@@ -126,7 +135,7 @@ class ReplayBuffer:
 
     def key_shape(self, key: str) -> tuple[int, ...]:
         """Shape of one stored value of ``key``."""
-        return self.obs_shape if key == "image" else OBSERVATION[key].shape
+        return self.obs_shape if key == "image" else spec_shape(key, 0, self.shot_type_size)
 
     def bad_key(self, obs: Observation) -> str | None:
         """The first stored key ``obs`` lacks or holds off its spec (dtype, shape; finite beside
@@ -334,8 +343,10 @@ class ReplayBuffer:
             raise CheckpointError(f"{path}: missing entries {missing}")
         try:
             keys = tuple(json.loads(str(data["keys"])))
+            shot_type = data.get("obs.shot_type")
             buf = cls(int(data["capacity"]), data["obs.image"].shape[1:],
-                      data["actions"].shape[1], keys=keys)
+                      data["actions"].shape[1], keys=keys,
+                      shot_type_size=1 if shot_type is None else shot_type.shape[-1])
         except (ValueError, TypeError) as e:
             raise CheckpointError(f"{path}: bad observation keys ({e})") from None
         m = int(data["size"])

@@ -45,6 +45,7 @@ from orbit_policy.checkpoint import (
 )
 from orbit_policy.config import PolicyConfig
 from orbit_policy.observation import Observation
+from orbit_policy.shot import ShotDeclaration
 from orbit_sim.env import OrbitEnv
 from orbit_sim.generator import SceneSampler
 from orbit_sim.rewards import TERMS
@@ -199,6 +200,9 @@ def load_buffer(path: Path, policy: PolicyConfig) -> ReplayBuffer:
     if missing:
         raise CheckpointError(f"{path}: stores {list(buffer.keys)}, not the policy's inputs "
                               f"{missing}")
+    if "shot_type" in policy.inputs and buffer.shot_type_size != policy.shot_type_size:
+        raise CheckpointError(f"{path}: stores shot_type of {buffer.shot_type_size} values, "
+                              f"the policy's declaration has {policy.shot_type_size}")
     return buffer
 
 
@@ -221,15 +225,16 @@ def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_s
     return out or None
 
 
-def collection_env(cfg: TrainConfig, scene: SceneConfig) -> tuple[OrbitEnv, MPCTeacher]:
-    """The training env of a run (``scene`` fixed, or a generated scene per episode) and its
-    MPC teacher."""
+def collection_env(cfg: TrainConfig, scene: SceneConfig, shots: ShotDeclaration | None = None,
+                   ) -> tuple[OrbitEnv, MPCTeacher]:
+    """The training env of a run (``scene`` fixed, or a generated scene per episode; its
+    ``shot_type`` over ``shots``, None: every registered type) and its MPC teacher."""
     if cfg.scenes == "random":
         gen = cfg.generator
-        return (OrbitEnv(scene, scene_sampler=SceneSampler(gen)),
+        return (OrbitEnv(scene, scene_sampler=SceneSampler(gen), shots=shots),
                 MPCTeacher.for_scene(scene, n_spheres=gen.max_boxes + 1))
     sampler = ShotMix(scene) if cfg.shot == "mix" else None
-    return OrbitEnv(scene, scene_sampler=sampler), MPCTeacher.for_scene(scene)
+    return OrbitEnv(scene, scene_sampler=sampler, shots=shots), MPCTeacher.for_scene(scene)
 
 
 class Step(NamedTuple):
@@ -386,12 +391,13 @@ class Trainer:
         self.env: OrbitEnv | None = None
         self.teacher: MPCTeacher | None = None
         if self.collects_locally:
-            self.env, self.teacher = collection_env(cfg, self.scene)
-        self.eval_env = OrbitEnv(self.scene)
+            self.env, self.teacher = collection_env(cfg, self.scene, policy.shots or None)
+        self.eval_env = OrbitEnv(self.scene, shots=policy.shots or None)
         self.agent = DDPGAgent(policy, ddpg, seed=cfg.seed, device=device)
         self.buffer = ReplayBuffer(ddpg.buffer_size,
                                    self.eval_env.observation_space["image"].shape,
-                                   seed=cfg.seed, keys=policy.inputs)
+                                   seed=cfg.seed, keys=policy.inputs,
+                                   shot_type_size=policy.shot_type_size)
         self.guard = TransitionGuard(policy.action_high)
         self.refused_checkpoints = 0
         """Checkpoints (last, best) not written: the weights were not finite."""
