@@ -5,9 +5,12 @@ It subscribes to exactly the topics of its policy's inputs (``PolicyConfig.input
 ``topics`` of :data:`orbit_policy.observation.OBSERVATION`): the image always; ``/odom`` for
 ``shot_lag``, ``altitude``, ``velocity`` and ``heading`` (joined with the image by exact
 stamp); ``/orbit/step_info`` for ``shot_lag`` with ``shot_start:=step_info``; the latched
-``/orbit/shot`` for ``shot``. The shot command is state, not per stamp: until one arrives
-the policy flies the shot of its scene; a command its scene cannot fly (v^2/|r| > accel_max,
-altitude outside the band) is logged and dropped; a new valid one starts a new shot (the shot
+``/orbit/shot`` for ``shot`` and ``shot_type``. The shot command is state, not per stamp: until
+one arrives the policy flies the shot of its scene; a command its scene cannot fly (an Orbit's
+v^2/|r| > accel_max, altitude outside the band) is logged and dropped, and so is, for a
+``shot_type`` policy, one of a type or parameter its checkpoint does not declare
+(``PolicyConfig.shots``: the node knows no shot module, it decodes the types its policy
+declares); a new valid one starts a new shot (the shot
 lag restarts, so does the recurrent state; with ``shot_start:=step_info`` the lag restarts
 where the step info's ``shot_count`` changed, with the omega of its shot, so that it equals the
 sim's at every stamp). The commanded shot goes into the stats as ``shot_radius``,
@@ -71,7 +74,15 @@ from orbit_policy.checkpoint import CheckpointError
 from orbit_policy.controller import BACKENDS, load_controller
 from orbit_policy.export import ExportError
 from orbit_policy.observation import odometry_keys, topics_of
-from orbit_policy.shot import ShotCommand, ShotLagJoin, orbit_omega, shot_problem
+from orbit_policy.shot import (
+    ShotCommand,
+    ShotLagJoin,
+    declare_shot_types,
+    declared_problem,
+    orbit_omega,
+    shot_problem,
+    shot_type_vector,
+)
 
 STATS_TOPIC = "policy/stats"
 WARN_THROTTLE_S = 2.0
@@ -112,7 +123,13 @@ class PolicyNode(OrbitNode):
         limits = self.scene_limits()
         self.accel_max = limits[0] if limits is not None else math.inf
         """Centripetal limit of the policy's scene: a shot's omega (inf: the speed as given)."""
-        self.command = self.scene_shot() if "shot" in self.inputs else None
+        if "shot_type" in self.inputs:
+            try:
+                declare_shot_types(self.controller.cfg.shots)
+            except ValueError as exc:
+                raise NodeStartError(str(exc)) from None
+        takes_shot = "shot" in self.inputs or "shot_type" in self.inputs
+        self.command = self.scene_shot() if takes_shot else None
         if "odom" in topics:
             lag_omega = omega or (self.scene_omega() if "shot_lag" in self.inputs else 0.0)
             self.shot = ShotLagJoin(lag_omega, wait_for_step="step_info" in topics)
@@ -167,7 +184,8 @@ class PolicyNode(OrbitNode):
         orbit = self.controller.meta.get("scene", {}).get("orbit", {})
         try:
             return ShotCommand(float(orbit["radius"]), float(orbit["altitude"]),
-                               float(orbit["speed"]))
+                               float(orbit["speed"]), orbit.get("shot", "orbit"),
+                               tuple(tuple(p) for p in orbit.get("params", ())))
         except (TypeError, KeyError, ValueError):
             raise NodeStartError("the policy takes the shot and its file names no orbit "
                                  "(scene.orbit) to fly until one is commanded") from None
@@ -209,6 +227,8 @@ class PolicyNode(OrbitNode):
             return
         limits = self.scene_limits()
         problem = shot_problem(cmd, *limits) if limits is not None else None
+        if "shot_type" in self.inputs:
+            problem = declared_problem(cmd, self.controller.cfg.shots) or problem
         if problem is not None:
             self.get_logger().warn(f"shot command {cmd} dropped: {problem}",
                                    throttle_duration_sec=WARN_THROTTLE_S)
@@ -218,7 +238,8 @@ class PolicyNode(OrbitNode):
         self.command = cmd
         self.controller.reset()
         if self.shot is not None and "shot_lag" in self.inputs and not self.shot.wait_for_step:
-            self.shot.new_shot(orbit_omega(cmd.radius, cmd.speed, self.accel_max))
+            self.shot.new_shot(orbit_omega(cmd.radius, cmd.speed, self.accel_max)
+                               if cmd.shot == "orbit" else 0.0)
         self.get_logger().info(f"new shot: {cmd}")
 
     def on_info(self, msg: DiagnosticArray) -> None:
@@ -277,6 +298,9 @@ class PolicyNode(OrbitNode):
                **{k: np.array([v], np.float32) for k, v in info.items()}}
         if self.command is not None:
             obs["shot"] = np.array(self.command.vector(), np.float32)
+            if "shot_type" in self.inputs:
+                obs["shot_type"] = np.array(
+                    shot_type_vector(self.command, self.controller.cfg.shots), np.float32)
             info = {**info, **dict(zip(STEP_INFO_SHOT, self.command.vector(), strict=True))}
         t1 = time.perf_counter()
         action = self.controller.act(obs)
