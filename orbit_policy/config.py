@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from orbit_policy.observation import IMAGE_ONLY, canonical_inputs, spec_shape
-from orbit_policy.shot import ShotDeclaration, registered_shots, shot_declaration, shot_type_size
+from orbit_policy.shot import ShotDeclaration, shot_declaration, shot_type_size
 
 TRUNKS = ("small", "nature")
 RECURRENT = ("none", "gru", "lstm")
@@ -46,9 +46,8 @@ class PolicyConfig:
     """The shot types the ``shot_type`` input tells apart, each with its further parameters
     and their defaults in the type's order (a config file: ``{chase: {angle_deg: 0.0},
     orbit: {}}``); it fixes that input's length (:func:`orbit_policy.shot.shot_type_size`).
-    Left empty with ``shot_type`` among the inputs: every type registered where the config
-    is made (:func:`orbit_policy.shot.registered_shots`; with orbit_sim imported, its shot
-    modules'). Stays empty without ``shot_type``."""
+    Needed with ``shot_type`` among the inputs (``orbit train`` declares every registered
+    type when none is given), empty without it."""
 
     def __post_init__(self) -> None:
         if self.trunk not in TRUNKS:
@@ -78,11 +77,9 @@ class PolicyConfig:
             raise ValueError(f"inputs must be a tuple of observation keys, got {self.inputs!r}")
         object.__setattr__(self, "inputs", canonical_inputs(self.inputs))
         shots = shot_declaration(self.shots)
-        if "shot_type" in self.inputs:
-            shots = shots or registered_shots()
-        elif shots:
-            raise ValueError("shots declares the shot_type input's types: add shot_type to "
-                             "the inputs or leave shots empty")
+        if ("shot_type" in self.inputs) != bool(shots):
+            raise ValueError("shots declares the types of the shot_type input: declare them "
+                             "with it, and only with it")
         object.__setattr__(self, "shots", shots)
 
     @property

@@ -125,11 +125,6 @@ def shot_declaration(types: Any) -> ShotDeclaration:
     return tuple(out)
 
 
-def registered_shots() -> ShotDeclaration:
-    """Every shot type commands may name in this process (:data:`SHOT_PARAMS`), by name."""
-    return shot_declaration({n: SHOT_PARAMS[n] for n in sorted(SHOT_PARAMS)})
-
-
 def shot_type_size(shots: ShotDeclaration) -> int:
     """Length of ``obs["shot_type"]``: one per type, then the longest parameter list."""
     return len(shots) + max((len(p) for _, p in shots), default=0)

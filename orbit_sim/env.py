@@ -43,7 +43,6 @@ from orbit_policy.shot import (
     ShotDeclaration,
     ShotProgress,
     declared_problem,
-    registered_shots,
     shot_declaration,
     shot_type_size,
     shot_type_vector,
@@ -54,6 +53,7 @@ from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.rewards import reward_terms
 from orbit_sim.scene import SceneConfig, SceneError, load_scene
 from orbit_sim.shots import Shot, ShotReference, get_shot
+from orbit_sim.shots.base import registered_shots
 from orbit_sim.shots.orbit import OrbitReference
 from orbit_sim.subject import SubjectMotion, SubjectState
 from orbit_sim.tracker import make_tracker
@@ -96,7 +96,7 @@ class OrbitEnv(gym.Env):
         every reset (randomised training); ``scene`` is then only the first one. Every drawn
         scene must keep the camera size and the velocity limits (the spaces). ``shots``: the
         types ``obs["shot_type"]`` tells apart (``PolicyConfig.shots``; None: every
-        registered type, what ``PolicyConfig`` declares by default); a shot of another type
+        registered type, what ``orbit train`` declares by default); a shot of another type
         is refused (SceneError)."""
         self.scene = calibrated(load_scene(scene) if isinstance(scene, str) else scene)
         self.base_scene = self.scene

@@ -330,7 +330,20 @@ def build_configs(file_values: dict[str, dict[str, Any]], flags: dict[str, dict[
             out[name] = {**out[name], **value} if both else value
         return out
 
-    return {section: cls.from_dict(merged(section)) for section, cls in config_sections().items()}
+    values = {section: merged(section) for section in config_sections()}
+    values["policy"] = with_shot_types(values["policy"])
+    return {section: cls.from_dict(values[section]) for section, cls in config_sections().items()}
+
+
+def with_shot_types(policy: dict[str, Any]) -> dict[str, Any]:
+    """The policy section with ``shots`` declaring every registered shot type
+    (:func:`orbit_sim.shots.base.registered_shots`) when it takes ``shot_type`` and declares
+    none."""
+    from orbit_sim.shots.base import registered_shots
+
+    if "shot_type" not in policy.get("inputs", ()) or policy.get("shots"):
+        return policy
+    return {**policy, "shots": registered_shots()}
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,10 @@
 
 Each seed is an ``orbit train --shot mix`` run directory under ``--runs`` (``mix/seed<S>``):
 one policy, its episodes drawing the shot type (:class:`orbit_sim.shots.base.ShotMix`), with
-the shot among its inputs. With ``per_shot`` there is one run per shot and seed instead
-(``<shot>/seed<S>``, ``orbit train --shot <shot>`` in that shot suite's training scene), the
-fallback issue 15 allows when the shared policy fails. Runs start as their own processes
+the shot and the shot type (``shot_type``: which shot, with its parameters) among its
+inputs. With ``per_shot`` there is one run per shot and seed instead (``<shot>/seed<S>``,
+``orbit train --shot <shot>`` in that shot suite's training scene), the fallback issue 15
+allows when the shared policy fails. Runs start as their own processes
 (:func:`orbit_trainer.experiment.run_trainings`): a complete run is reused, a partial one
 resumed. The MPC's side of each suite is flown once and cached in the runs directory
 (:func:`orbit_trainer.general.mpc_reference`). The report (``experiment.md``,
@@ -87,7 +88,13 @@ class ShotsConfig:
     def args(self, variant: str) -> tuple[str, ...]:
         """The ``orbit train`` arguments of a variant's runs (beyond scene, episodes, seed
         and out, which :func:`run_trainings` adds)."""
-        return ("--shot", variant, *self.settings.train_args(self.settings.inputs))
+        return ("--shot", variant, *self.settings.train_args(self.inputs(variant)))
+
+    def inputs(self, variant: str) -> tuple[str, ...]:
+        """The policy inputs of a variant's runs: the settings', and for the shared policy the
+        shot type too (without it an Orbit, a Chase and a Fly-by look alike)."""
+        extra = ("shot_type",) if variant == MIX and "shot_type" not in self.settings.inputs else ()
+        return (*self.settings.inputs, *extra)
 
     def specs(self) -> list[RunSpec]:
         """Every run, seed by seed; a per-shot run's ``--scene`` (its suite's scene of the

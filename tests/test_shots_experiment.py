@@ -38,6 +38,8 @@ def test_a_tiny_shots_experiment_trains_the_mix_and_judges_it_on_every_suite(tmp
     assert "orbit walking: radius RMSE" in row["targets"]
     config = json.loads((tmp_path / "runs" / MIX / "seed0" / "config.json").read_text())
     assert config["train"]["shot"] == MIX and "shot" in config["policy"]["inputs"]
+    assert "shot_type" in config["policy"]["inputs"]
+    assert list(config["policy"]["shots"]) == sorted(SHOT_SUITES)
     for shot in SHOT_SUITES:
         assert (tmp_path / "runs" / f"suite_mpc_{shot}.json").exists()
         assert (tmp_path / "out" / "experiment" / MIX / "seed0" / shot / "suite.md").exists()

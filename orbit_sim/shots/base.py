@@ -16,7 +16,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from orbit_policy.shot import ShotCommand, register_shot_type
+from orbit_policy.shot import ShotCommand, ShotDeclaration, register_shot_type, shot_declaration
 from orbit_sim.rewards import orbit_reward
 from orbit_sim.scene import RewardConfig, SceneConfig
 from orbit_sim.subject import SubjectState
@@ -90,6 +90,12 @@ def register(shot: Shot) -> Shot:
     SHOTS[shot.name] = shot
     register_shot_type(shot.name, shot.params)
     return shot
+
+
+def registered_shots() -> ShotDeclaration:
+    """Every registered type with its parameters' defaults, by name: what a shot-conditioned
+    policy declares by default (``PolicyConfig.shots``) and ``OrbitEnv``'s ``shot_type``."""
+    return shot_declaration({name: SHOTS[name].params for name in sorted(SHOTS)})
 
 
 def get_shot(name: str) -> Shot:
