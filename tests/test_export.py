@@ -26,9 +26,11 @@ ALL_KEYS = tuple(OBSERVATION)
 
 def make_checkpoint(path: Path, recurrent: str = "none", inputs: tuple[str, ...] = IMAGE_ONLY,
                     ) -> Path:
-    """A policy file with freshly initialised (random) weights."""
+    """A policy file with freshly initialised (random) weights (the Orbit and the Chase
+    declared when it takes the shot type)."""
     torch.manual_seed(0)
-    cfg = PolicyConfig(recurrent=recurrent, inputs=inputs)
+    shots = {"orbit": {}, "chase": {"angle_deg": 0.0}} if "shot_type" in inputs else {}
+    cfg = PolicyConfig(recurrent=recurrent, inputs=inputs, shots=shots)
     save_policy(path, Actor(cfg), cfg, scene={"name": "test"})
     return path
 
@@ -119,7 +121,9 @@ def _observations(images: np.ndarray) -> list[dict[str, np.ndarray]]:
              "shot_lag": rng.uniform(-3, 3, 1).astype(np.float32),
              "altitude": rng.uniform(1, 5, 1).astype(np.float32),
              "velocity": rng.uniform(-2, 2, 3).astype(np.float32),
-             "heading": np.array([0.6, 0.8], np.float32)} for img in images]
+             "heading": np.array([0.6, 0.8], np.float32),
+             "shot_type": np.array([0.0, 1.0, rng.uniform(-90, 90)], np.float32)}
+            for img in images]
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
@@ -131,6 +135,7 @@ def test_an_artifact_has_one_named_input_per_key(tmp_path: Path, images: np.ndar
     assert side["check"]["max_abs_diff"] < TOLERANCE
     assert list(side["inputs"]) == [*ALL_KEYS, "h_in"]
     assert side["inputs"]["shot"] == ["B", 3] and side["inputs"]["image"] == ["B", 84, 84, 3]
+    assert side["inputs"]["shot_type"] == ["B", 3]  # the Orbit and the Chase, one parameter
     ref, art = PolicyController.from_checkpoint(ckpt), load_artifact(out, fmt, threads=1)
     obs = _observations(images)
     got, want = [art.act(o) for o in obs], [ref.act(o) for o in obs]
