@@ -123,13 +123,7 @@ class PolicyNode(OrbitNode):
         limits = self.scene_limits()
         self.accel_max = limits[0] if limits is not None else math.inf
         """Centripetal limit of the policy's scene: a shot's omega (inf: the speed as given)."""
-        if "shot_type" in self.inputs:
-            try:
-                declare_shot_types(self.controller.cfg.shots)
-            except ValueError as exc:
-                raise NodeStartError(str(exc)) from None
-        takes_shot = "shot" in self.inputs or "shot_type" in self.inputs
-        self.command = self.scene_shot() if takes_shot else None
+        self.command = self.first_command()
         if "odom" in topics:
             lag_omega = omega or (self.scene_omega() if "shot_lag" in self.inputs else 0.0)
             self.shot = ShotLagJoin(lag_omega, wait_for_step="step_info" in topics)
@@ -179,16 +173,35 @@ class PolicyNode(OrbitNode):
         except (TypeError, KeyError, ValueError):
             return None
 
+    def first_command(self) -> ShotCommand | None:
+        """What a shot policy flies until it is commanded (None: it takes no shot). The types
+        a ``shot_type`` policy declares become nameable in commands first."""
+        if "shot_type" not in self.inputs:
+            return self.scene_shot() if "shot" in self.inputs else None
+        try:
+            declare_shot_types(self.controller.cfg.shots)
+        except ValueError as exc:
+            raise NodeStartError(str(exc)) from None
+        cmd = self.scene_shot()
+        problem = declared_problem(cmd, self.controller.cfg.shots)
+        if problem is not None:
+            raise NodeStartError(f"the shot of the policy's scene: {problem}")
+        return cmd
+
     def scene_shot(self) -> ShotCommand:
-        """The shot of the policy's scene: what a shot policy flies until it is commanded."""
+        """The shot of the policy's scene: what a shot policy flies until it is commanded (its
+        type and parameters for a ``shot_type`` policy, the three numbers for the others)."""
         orbit = self.controller.meta.get("scene", {}).get("orbit", {})
+        typed = "shot_type" in self.inputs
         try:
             return ShotCommand(float(orbit["radius"]), float(orbit["altitude"]),
-                               float(orbit["speed"]), orbit.get("shot", "orbit"),
-                               tuple(tuple(p) for p in orbit.get("params", ())))
-        except (TypeError, KeyError, ValueError):
-            raise NodeStartError("the policy takes the shot and its file names no orbit "
-                                 "(scene.orbit) to fly until one is commanded") from None
+                               float(orbit["speed"]), orbit.get("shot", "orbit") if typed
+                               else "orbit",
+                               tuple(tuple(p) for p in orbit.get("params", ())) if typed else ())
+        except (TypeError, KeyError, ValueError) as exc:
+            raise NodeStartError(f"the policy takes the shot and its file names no shot "
+                                 f"(scene.orbit) it can fly until one is commanded: "
+                                 f"{str(exc)[:120]}") from None
 
     # --- inputs -------------------------------------------------------------------------------
 
