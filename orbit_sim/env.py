@@ -10,9 +10,9 @@ Step k -> k+1, with T = scene.dt:
 
 Terminated (collision, leaving the arena) is kept apart from truncated (scene.max_steps).
 The observation is a dict of every onboard key (:data:`orbit_policy.observation.OBSERVATION`:
-the image, the commanded shot, the shot-lag estimate of
-:class:`orbit_policy.shot.ShotProgress` and the UAV's own odometry); a policy reads the keys it
-declares. ``info["ground_truth"]`` is the full state s_t the teacher uses
+the image, the commanded shot and its type (over the env's ``declared_shots``), the shot-lag
+estimate of :class:`orbit_policy.shot.ShotProgress` and the UAV's own odometry); a policy reads
+the keys it declares. ``info["ground_truth"]`` is the full state s_t the teacher uses
 (:class:`orbit_sim.ground_truth.GroundTruth`), never part of the observation.
 ``info["action"]`` (after a step) is the base_link command executed, as :meth:`sanitize`
 clamped it.
