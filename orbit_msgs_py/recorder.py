@@ -69,6 +69,21 @@ def split_topics(text: str) -> tuple[list[TopicSpec], list[str]]:
     return specs, others
 
 
+RECORD_DEPTH = 1000
+"""History depth of every recording subscription. The node takes messages one by one in
+Python, slower than a lockstep sim publishes a whole step; with the publishers' shallow
+keep-last depth (5 for the sensors) a recorder falling a few steps behind would lose the
+oldest. A deep reader history lets DDS acknowledge at once and the node catch up (1000
+images of 84x84 are 21 MB)."""
+
+
+def recording_qos(qos: QoSProfile) -> QoSProfile:
+    """``qos`` as the recorder subscribes it: the same reliability and durability, keep-last
+    at least :data:`RECORD_DEPTH` deep."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(int(qos.depth), RECORD_DEPTH),
+                      reliability=qos.reliability, durability=qos.durability)
+
+
 def adapted_qos(offered: list[QoSProfile]) -> QoSProfile:
     """A subscription QoS that matches every offered profile, as ``ros2 bag record`` adapts
     it: reliable only if every publisher is, transient-local only if every one is, keep-last
@@ -119,8 +134,8 @@ class RecorderNode(OrbitNode):
             raise NodeStartError(str(exc)) from None
 
         for spec in sorted(specs, key=lambda s: s is TOPICS["image"]):  # the image last
-            self.create_subscription(spec.msg_type, spec.name, self.writer_for(spec), spec.qos,
-                                     raw=True)
+            self.create_subscription(spec.msg_type, spec.name, self.writer_for(spec),
+                                     recording_qos(spec.qos), raw=True)
         self.pending = {self.resolve_topic_name(name) for name in others}
         """Graph topics not subscribed yet: their publishers are not discovered."""
         if self.pending:
@@ -150,8 +165,8 @@ class RecorderNode(OrbitNode):
             except (BagError, ValueError) as exc:
                 self.get_logger().error(f"not recording {topic}: {exc}")
                 continue
-            self.create_subscription(spec.msg_type, topic, self.writer_for(spec), spec.qos,
-                                     raw=True)
+            self.create_subscription(spec.msg_type, topic, self.writer_for(spec),
+                                     recording_qos(spec.qos), raw=True)
             self.get_logger().info(f"recording {topic} ({type_name})")
         if not self.pending:
             self.discovery_timer.cancel()
