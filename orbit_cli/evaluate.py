@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from orbit_policy.shot import ShotDeclaration
 from orbit_sim.env import OrbitEnv
 from orbit_sim.plot import plot_trajectories
 from orbit_sim.rollout import Controller, EpisodeResult
@@ -24,6 +25,19 @@ def make_controller(name: str, scene: SceneConfig, checkpoint: str | None = None
 
         return load_controller(checkpoint, backend)
     raise ValueError(f"unknown controller {name!r}: choose mpc or policy")
+
+
+def policy_shots(name: str, checkpoint: str | None, backend: str = "torch",
+                 ) -> ShotDeclaration | None:
+    """The shot types a policy's ``obs["shot_type"]`` is over (its ``PolicyConfig.shots``),
+    for the env it flies in; None for the MPC or a policy without that input (the env's
+    default, every registered type)."""
+    if name != "policy":
+        return None
+    from orbit_policy.controller import load_controller
+
+    cfg = load_controller(checkpoint, backend).cfg
+    return cfg.shots if "shot_type" in cfg.inputs else None
 
 
 def write_episode(result: EpisodeResult, env: OrbitEnv, label: str, out: Path) -> None:

@@ -102,7 +102,7 @@ def eval_controller(args: argparse.Namespace, name: str, scene: SceneConfig) -> 
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from orbit_cli.evaluate import write_episode
+    from orbit_cli.evaluate import policy_shots, write_episode
     from orbit_sim.env import OrbitEnv
     from orbit_sim.rollout import run_episode
     from orbit_sim.scene import load_scene
@@ -114,8 +114,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         scene = scene.with_appearance(args.appearance)
     if args.max_steps is not None:
         scene = dataclasses.replace(scene, max_steps=args.max_steps)
-    env = OrbitEnv(scene)
     name = controller_name(args)
+    env = OrbitEnv(scene, shots=policy_shots(name, args.checkpoint, args.backend))
     controller = eval_controller(args, name, env.scene)
     with tqdm(total=env.scene.max_steps, desc=f"{name} {args.start}") as bar:
         result = run_episode(env, controller, args.start, seed=args.seed, progress=bar)
@@ -126,6 +126,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_suite(args: argparse.Namespace) -> int:
+    from orbit_cli.evaluate import policy_shots
     from orbit_cli.suite import SuiteConfig, run_suite, write_suite
 
     if any(v is not None for v in shot_overrides(args).values()):
@@ -136,7 +137,9 @@ def cmd_eval_suite(args: argparse.Namespace) -> int:
     report = run_suite(Path(args.suite),
                        lambda scene: eval_controller(args, name, scene),
                        SuiteConfig(seed=args.seed, max_steps=args.max_steps,
-                                   appearance=args.appearance), label=name)
+                                   appearance=args.appearance,
+                                   shots=policy_shots(name, args.checkpoint, args.backend)),
+                       label=name)
     report["checkpoint"] = args.checkpoint
     table = write_suite(report, Path(args.out))
     print(table)

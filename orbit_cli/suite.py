@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from orbit_policy.shot import ShotDeclaration
 from orbit_sim.env import OrbitEnv
 from orbit_sim.rollout import Controller, run_episode
 from orbit_sim.scene import SceneConfig, SceneError, load_scene
@@ -43,6 +44,9 @@ class SuiteConfig:
     appearance: str | None = None
     """Appearance preset (orbit_sim.appearance.PRESETS) every scene is flown under; None keeps
     each file's own look."""
+    shots: ShotDeclaration | None = None
+    """The shot types ``obs["shot_type"]`` is over: the flown policy's ``PolicyConfig.shots``
+    (:func:`orbit_cli.evaluate.policy_shots`); None: every registered type."""
 
 
 SHIELD_METRICS = ("shield_active_share", "shield_speed_removed")
@@ -169,7 +173,7 @@ def run_suite(folder: Path, make: ControllerFactory, cfg: SuiteConfig = SuiteCon
     mpc_all: list[dict[str, Any]] = []
     with tqdm(total=total, desc=f"suite {label}", disable=not cfg.progress) as bar:
         for scene in scenes:
-            env = OrbitEnv(scene)
+            env = OrbitEnv(scene, shots=cfg.shots)
             try:
                 flown = []
                 for name, factory in runs:

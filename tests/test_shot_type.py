@@ -185,3 +185,19 @@ def test_the_onboard_node_flies_a_declared_chase_and_drops_an_undeclared_flyby(
     assert code == 0 and cmds, out
     assert "shot='chase'" in out and "shot: must be one of ('orbit', 'chase')" in out, out
     assert "blocked" not in out
+
+
+def test_orbit_eval_builds_the_env_over_the_checkpoints_declared_types(tmp_path: Path,
+                                                                       tiny_suite: Path) -> None:
+    """A policy declaring the Orbit and the Chase (a 3-wide shot_type, where every registered
+    type makes it 5) flies `orbit eval` and `orbit eval --suite`: the env takes its declaration."""
+    from orbit_cli.main import main
+
+    policy = str(_shot_policy(tmp_path / "p.safetensors"))
+    scene = str(short_scene_file(tmp_path, 3))
+    assert main(["eval", "--checkpoint", policy, "--scene", scene, "--out",
+                 str(tmp_path / "one")]) == 0
+    assert json.loads((tmp_path / "one" / "metrics.json").read_text())["steps"] == 3
+    assert main(["eval", "--suite", str(tiny_suite), "--checkpoint", policy, "--max-steps", "2",
+                 "--out", str(tmp_path / "suite")]) == 0
+    assert json.loads((tmp_path / "suite" / "suite.json").read_text())["episodes"] == 7
