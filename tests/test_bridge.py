@@ -34,6 +34,7 @@ from tests.test_graph import (
     is_zero,
     launch,
     make_checkpoint,
+    observed_start,
     record,
 )
 
@@ -255,7 +256,8 @@ def test_closed_loop_through_the_bridge(tmp_path: Path, procs, ros, ros_domain: 
     summary = tmp_path / "summary.json"
     ckpt = make_checkpoint(tmp_path / "p.safetensors")
     proc = launch(procs, ros_domain, "fly-mavros", "--set", f"policy.checkpoint={ckpt}",
-                  "--set", "sim.lockstep_settle=3.0", "--steps", "12", "--summary", str(summary))
+                  "--set", "sim.lockstep_settle=3.0", *observed_start(ros, "fly-mavros"),
+                  "--steps", "12", "--summary", str(summary))
     assert ros.spin_until(lambda: proc.poll() is not None, RUN_TIMEOUT + START_TIMEOUT)
     code, out = procs.wait(proc, 5)
     assert code == 0, out

@@ -22,7 +22,13 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from orbit_cli.launch import LaunchError, apply_overrides, load_profile, profile_names
+from orbit_cli.launch import (
+    LaunchError,
+    apply_overrides,
+    load_profile,
+    profile_names,
+    set_start_barrier,
+)
 from orbit_mpc.teacher import MPCTeacher
 from orbit_msgs_py import codecs
 from orbit_msgs_py.bag import BagReader
@@ -80,6 +86,19 @@ def record(ros, msg_type: type, topic: str, qos) -> list[tuple[float, object]]:
     ros.node.create_subscription(msg_type, topic, lambda m: out.append((time.monotonic(), m)),
                                  qos)
     return out
+
+
+def observed_start(ros, profile: str) -> list[str]:
+    """Subscribe this test node to the sim's image and return the ``orbit launch`` arguments
+    that make the sim's start-up barrier count it beside the profile's own image subscribers.
+    The test's other subscriptions belong to the same participant and are discovered with it,
+    so (after ``lockstep_settle``) they see the run from its first step on a loaded machine too,
+    where a late discovery can otherwise miss a whole short lockstep run."""
+    record(ros, Image, TOPICS["image"].absolute, TOPICS["image"].qos)
+    spec = load_profile(profile)
+    set_start_barrier(spec)
+    count = spec.node("sim").params["wait_for_subscribers"] + 1
+    return ["--set", f"sim.wait_for_subscribers={count}"]
 
 
 def image(ns: int, rng: np.random.Generator) -> Image:
@@ -262,7 +281,8 @@ def test_a_changed_shot_command_reaches_sim_teacher_and_policy(tmp_path: Path, p
     summary = tmp_path / "summary.json"
     proc = launch(procs, ros_domain, "fly-compare", "--set", f"policy.checkpoint={checkpoint}",
                   "--set", "sim.mode=lockstep", "--set", "sim.lockstep_settle=2.0",
-                  "--set", "sim.start=0,0", "--steps", "140", "--summary", str(summary))
+                  *observed_start(ros, "fly-compare"), "--set", "sim.start=0,0",
+                  "--steps", "140", "--summary", str(summary))
     assert ros.spin_until(lambda: len(infos) >= 15 or proc.poll() is not None,
                           RUN_TIMEOUT + START_TIMEOUT)
     shot_pub.publish(codecs.encode_shot_command(ShotCommand(-6.0, 3.5, 9.0)))  # v^2/r > a_max
@@ -330,7 +350,8 @@ def test_a_shot_lag_policy_node_finds_the_sims_lag_from_odom_and_the_shot_clock(
     stats = record(ros, DiagnosticArray, "/policy/stats", STATS_QOS)
     proc = launch(procs, ros_domain, "fly", "--set", f"policy.checkpoint={checkpoint}",
                   "--set", f"sim.scene={scene}", "--set", "sim.mode=lockstep",
-                  "--set", "sim.lockstep_settle=2.0", "--steps", "60")
+                  "--set", "sim.lockstep_settle=2.0", *observed_start(ros, "fly"),
+                  "--steps", "60")
     assert ros.spin_until(lambda: proc.poll() is not None, RUN_TIMEOUT + START_TIMEOUT)
     ros.spin_for(0.5)
     code, out = procs.wait(proc, 10)
@@ -339,7 +360,7 @@ def test_a_shot_lag_policy_node_finds_the_sims_lag_from_odom_and_the_shot_clock(
     sim = {codecs.stamp_ns(m): codecs.decode_step_info(m) for _, m in infos}
     node = {codecs.stamp_ns(m): stats_values(m) for _, m in stats}
     both = sorted(set(sim) & set(node))
-    assert len(both) >= 40, out  # this observer may match the topics after their first messages
+    assert len(both) >= 55, out  # the stats of the last steps may still be in flight
     for ns in both:
         # the stats print 6 significant digits
         assert float(node[ns]["shot_lag"]) == pytest.approx(sim[ns]["shot_lag"], rel=1e-5, abs=1e-6)

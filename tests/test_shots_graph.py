@@ -17,7 +17,7 @@ from orbit_msgs_py.contract import ODOM_FRAME, STEP_NS, TOPICS
 from orbit_sim.env import OrbitEnv
 from orbit_sim.metrics import EpisodeMetrics
 from orbit_sim.scene import load_scene, scene_to_toml
-from tests.test_graph import RUN_TIMEOUT, START_TIMEOUT, launch, record
+from tests.test_graph import RUN_TIMEOUT, START_TIMEOUT, launch, observed_start, record
 
 STEPS = 40
 SCENE = Path(__file__).resolve().parents[1] / "orbit_sim/scenes/shots/chase/walking_boxes.toml"
@@ -34,7 +34,7 @@ def test_the_graph_chases_a_walking_subject_like_in_process(tmp_path: Path, proc
                     TOPICS["target_twist"].qos)
     proc = launch(procs, ros_domain, "teacher", "--set", f"sim.scene={path}",
                   "--set", f"teacher.scene={path}", "--set", "sim.mode=lockstep",
-                  "--set", "sim.lockstep_settle=2.0",
+                  "--set", "sim.lockstep_settle=2.0", *observed_start(ros, "teacher"),
                   "--set", f"sim.start={start[0]},{start[1]}", "--steps", str(STEPS),
                   "--summary", str(summary))
     assert ros.spin_until(lambda: proc.poll() is not None, RUN_TIMEOUT + START_TIMEOUT)
@@ -67,6 +67,6 @@ def test_the_graph_chases_a_walking_subject_like_in_process(tmp_path: Path, proc
     first = graph["first_stamp_ns"]
     sent = {(codecs.stamp_ns(m) - first) // STEP_NS: codecs.decode_twist_stamped(m, ODOM_FRAME)
             for _, m in twists}
-    assert len(sent) >= STEPS // 2  # this observer may match after the first steps
+    assert len(sent) >= STEPS - 2  # the last twists may still be in flight
     for step, v in sent.items():
         assert v.tolist() == velocity[step].tolist(), step  # the twist the teacher joins
