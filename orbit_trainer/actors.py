@@ -89,7 +89,7 @@ class RolloutActor:
 
     def __init__(self, cfg: TrainConfig, ddpg: DDPGConfig, policy: PolicyConfig) -> None:
         torch.set_num_threads(1)
-        self.env, self.teacher = collection_env(cfg, run_scene(cfg))
+        self.env, self.teacher = collection_env(cfg, run_scene(cfg), policy.shots or None)
         self.agent = DDPGAgent(policy, ddpg)  # acts only: its weights come from the learner
         self.instance = uuid.uuid4().hex
         self.version = -1

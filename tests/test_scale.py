@@ -174,6 +174,22 @@ def test_broadcast_weights_change_an_actors_actions(local_ray, short_scene, tmp_
     local_ray.kill(actor)
 
 
+def test_an_actor_builds_its_env_over_the_policys_declared_shot_types(short_scene, tmp_path):
+    """An actor's observation carries the shot type over the types the policy declares (the
+    Orbit and the Chase: 3 wide), as the learner's env does, not over every registered type."""
+    pytest.importorskip("ray", reason=NO_RAY)
+    from orbit_trainer.actors import RolloutActor
+
+    cfg, ddpg, _ = configs(short_scene, tmp_path / "run", 1)
+    policy = PolicyConfig(inputs=("image", "shot", "shot_type"),
+                          shots={"orbit": {}, "chase": {"angle_deg": 0.0}})
+    actor = RolloutActor(cfg, ddpg, policy)
+    agent = DDPGAgent(policy, ddpg, seed=0)
+    chunk = actor.collect(agent.actor.state_dict(), 1, 3, 2)
+    assert [s.obs["shot_type"].shape for s in chunk.steps] == [(3,), (3,)]
+    assert actor.env.observation_space["shot_type"].shape == (3,)
+
+
 # --- K graphs into one trainer node -------------------------------------------------------------
 
 
