@@ -1,7 +1,8 @@
 """Training-time image augmentation (DrQ, Kostrikov et al. 2020), pure and seeded.
 
-:func:`augment` takes a uint8 image batch (..., H, W, 3) and returns one of the same shape and
-dtype, each image drawn independently: ``shift`` (DrQ's random shift: replicate-pad by
+:func:`augment` takes a uint8 image batch (B, ..., H, W, 3) and returns one of the same shape
+and dtype, each element of the first axis drawn independently and its further leading axes
+(a recurrent window's time axis) sharing its draw: ``shift`` (DrQ's random shift: replicate-pad by
 :data:`PAD` px and crop back, as a per-image integer translation with clamped indices),
 ``color`` (brightness, contrast and per-channel gain jitter) and ``noise`` (Gaussian pixel
 noise of a per-image σ). The agent applies it to the policy's and critic's minibatch images
@@ -44,30 +45,38 @@ def _uniform(shape: tuple[int, ...], low: float, high: float, g: torch.Generator
     return low + (high - low) * torch.rand(shape, generator=g, device=device)
 
 
-def _shift(x: Tensor, g: torch.Generator | None) -> Tensor:
+def _shared(draw: Tensor, group: int) -> Tensor:
+    """One draw per group of ``group`` consecutive images, repeated over the group."""
+    return draw.repeat_interleave(group, dim=0)
+
+
+def _shift(x: Tensor, g: torch.Generator | None, group: int) -> Tensor:
     b, h, w, _ = x.shape
     dev = x.device
-    dy = torch.randint(-PAD, PAD + 1, (b, 1), generator=g, device=dev)
-    dx = torch.randint(-PAD, PAD + 1, (b, 1), generator=g, device=dev)
+    n = b // group
+    dy = _shared(torch.randint(-PAD, PAD + 1, (n, 1), generator=g, device=dev), group)
+    dx = _shared(torch.randint(-PAD, PAD + 1, (n, 1), generator=g, device=dev), group)
     rows = (torch.arange(h, device=dev)[None] + dy).clamp(0, h - 1)  # (B, H)
     cols = (torch.arange(w, device=dev)[None] + dx).clamp(0, w - 1)  # (B, W)
     idx = torch.arange(b, device=dev)[:, None, None]
     return x[idx, rows[:, :, None], cols[:, None, :]]
 
 
-def _color(x: Tensor, g: torch.Generator | None) -> Tensor:
-    b, dev = x.shape[0], x.device
+def _color(x: Tensor, g: torch.Generator | None, group: int) -> Tensor:
+    n, dev = x.shape[0] // group, x.device
     f = x.float()
     mean = f.mean(dim=(1, 2, 3), keepdim=True)
-    contrast = _uniform((b, 1, 1, 1), 1 - CONTRAST, 1 + CONTRAST, g, dev)
-    gain = _uniform((b, 1, 1, 1), 1 - BRIGHTNESS, 1 + BRIGHTNESS, g, dev)
-    channel = _uniform((b, 1, 1, 3), 1 - CHANNEL_GAIN, 1 + CHANNEL_GAIN, g, dev)
+    contrast = _shared(_uniform((n, 1, 1, 1), 1 - CONTRAST, 1 + CONTRAST, g, dev), group)
+    gain = _shared(_uniform((n, 1, 1, 1), 1 - BRIGHTNESS, 1 + BRIGHTNESS, g, dev), group)
+    channel = _shared(_uniform((n, 1, 1, 3), 1 - CHANNEL_GAIN, 1 + CHANNEL_GAIN, g, dev),
+                      group)
     f = ((f - mean) * contrast + mean) * gain * channel
     return f.round().clamp(0, 255).to(torch.uint8)
 
 
-def _noise(x: Tensor, g: torch.Generator | None) -> Tensor:
-    sigma = _uniform((x.shape[0], 1, 1, 1), 0.0, NOISE_MAX, g, x.device)
+def _noise(x: Tensor, g: torch.Generator | None, group: int) -> Tensor:
+    sigma = _shared(_uniform((x.shape[0] // group, 1, 1, 1), 0.0, NOISE_MAX, g, x.device),
+                    group)
     n = torch.randn(x.shape, generator=g, device=x.device) * sigma
     return (x.float() + n).round().clamp(0, 255).to(torch.uint8)
 
@@ -77,8 +86,10 @@ _FUNCS = {"shift": _shift, "color": _color, "noise": _noise}
 
 def augment(images: Tensor, names: tuple[str, ...], generator: torch.Generator | None = None,
             ) -> Tensor:
-    """``images`` (..., H, W, 3) uint8 with the named augmentations, each image its own draw
-    from ``generator`` (None: torch's global generator); no names: ``images`` itself."""
+    """``images`` (B, ..., H, W, 3) uint8 with the named augmentations drawn from
+    ``generator`` (None: torch's global generator): each of the B its own draw, shared by the
+    images of its further leading axes (a sequence's frames shift together, as DrQ shifts a
+    frame stack as one; the pixel noise itself is new per image); no names: ``images``."""
     if not names:
         return images
     if images.dtype != torch.uint8 or images.shape[-1] != 3:
@@ -86,26 +97,30 @@ def augment(images: Tensor, names: tuple[str, ...], generator: torch.Generator |
                          f"{tuple(images.shape)}")
     check_names(names)
     lead, (h, w) = images.shape[:-3], images.shape[-3:-1]
+    group = lead[1:].numel()
     x = images.reshape(-1, h, w, 3)
     for name in AUGMENTATIONS:
         if name in names:
-            x = _FUNCS[name](x, generator)
+            x = _FUNCS[name](x, generator, group)
     return x.reshape(*lead, h, w, 3)
 
 
-def _observation(obs: Any, names: tuple[str, ...]) -> Any:
+def _observation(obs: Any, names: tuple[str, ...], generator: torch.Generator | None) -> Any:
     """An image tensor augmented, or a per-key observation dict with its ``image`` augmented
     and every other entry as it was."""
     if isinstance(obs, Mapping):
-        return {**obs, "image": augment(obs["image"], names)} if "image" in obs else obs
-    return augment(obs, names)
+        if "image" not in obs:
+            return obs
+        return {**obs, "image": augment(obs["image"], names, generator)}
+    return augment(obs, names, generator)
 
 
-def augment_images(batch: _Batch, names: tuple[str, ...]) -> _Batch:
-    """The agent's minibatch with its ``obs`` and ``target_obs`` images augmented (each its own
-    draw, as DrQ augments o_t and o_{t+1} independently; with per-key observations only the
-    ``image`` key); every other field as it was."""
+def augment_images(batch: _Batch, names: tuple[str, ...],
+                   generator: torch.Generator | None = None) -> _Batch:
+    """The agent's minibatch with its ``obs`` and ``target_obs`` images augmented from
+    ``generator`` (each its own draw, as DrQ augments o_t and o_{t+1} independently; with
+    per-key observations only the ``image`` key); every other field as it was."""
     if not names:
         return batch
-    return batch._replace(obs=_observation(batch.obs, names),
-                          target_obs=_observation(batch.target_obs, names))
+    return batch._replace(obs=_observation(batch.obs, names, generator),
+                          target_obs=_observation(batch.target_obs, names, generator))

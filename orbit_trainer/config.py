@@ -91,7 +91,8 @@ class DDPGConfig:
     """Ornstein-Uhlenbeck time step (in control steps)."""
 
     learning_starts: int = 1_000
-    """Environment steps collected before the first update."""
+    """Transitions in the replay buffer before the first update (collected steps, less any
+    rejected; with rollout actors an episode is stored when it ends)."""
 
     updates_per_step: int = 1
     """Gradient updates per update round once learning has started."""
@@ -108,7 +109,8 @@ class DDPGConfig:
     """Recurrent nets only: trained steps per sampled sequence."""
 
     burn_in: int = 8
-    """Recurrent nets only: steps before the trained part that only warm up the state."""
+    """Recurrent nets only: steps before the trained part that warm up the state; they are
+    left out of the losses, while backpropagation through time still reaches them."""
 
     from_start: bool = False
     """Recurrent nets only: train windows that start at their episode's first step (no

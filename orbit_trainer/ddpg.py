@@ -113,6 +113,8 @@ class DDPGAgent:
         self.actor_opt = torch.optim.Adam(self.actor_params, lr=cfg.actor_lr, foreach=True)
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr, foreach=True)
         self.noise = OUNoise(3, cfg.ou_theta, cfg.ou_sigma, cfg.ou_dt, seed=seed)
+        self.augment_rng = torch.Generator(device=self.device).manual_seed(seed)
+        """The minibatch augmentations' draws (``DDPGConfig.augment``), saved with the state."""
         self.distill_lambda = float(cfg.distill_lambda)
         self.num_updates = 0
         self.skipped_updates = 0
@@ -163,7 +165,7 @@ class DDPGAgent:
         lambda > 0, else 1).
         """
         cfg, b = self.cfg, _window(batch, self.recurrent)
-        b = augment_images(b, cfg.augment)
+        b = augment_images(b, cfg.augment, self.augment_rng)
         high = self.actor.action_high
         steps = b.actions.shape[1]
 
@@ -256,6 +258,7 @@ class DDPGAgent:
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
             "noise": self.noise.state_dict(),
+            "augment_rng": self.augment_rng.get_state(),
             "distill_lambda": self.distill_lambda,
             "num_updates": self.num_updates,
             "skipped_updates": self.skipped_updates,
@@ -271,6 +274,8 @@ class DDPGAgent:
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.noise.load_state_dict(state["noise"])
+        if "augment_rng" in state:  # absent before it existed
+            self.augment_rng.set_state(state["augment_rng"])
         self.distill_lambda = float(state["distill_lambda"])
         self.num_updates = int(state["num_updates"])
         self.skipped_updates = int(state.get("skipped_updates", 0))  # absent before it existed

@@ -40,6 +40,7 @@ from orbit_policy.checkpoint import (
     NonFiniteError,
     check_finite,
     load_training_state,
+    read_policy_file,
     save_policy,
     save_training_state,
 )
@@ -167,7 +168,7 @@ def write_actor(path: Path, agent: DDPGAgent, scene: dict[str, Any], seed: int, 
     try:
         save_policy(path, agent.actor, agent.policy_cfg, scene,
                     {"episode": episode, "env_steps": env_steps, "updates": agent.num_updates,
-                     "seed": seed, "distill_lambda": agent.cfg.distill_lambda, **extra})
+                     "seed": seed, "distill_lambda": agent.distill_lambda, **extra})
     except NonFiniteError as exc:
         log.error("%s not written, the previous one is kept: %s", path, exc)
         return False
@@ -372,6 +373,18 @@ class CsvLog:
         self._f.close()
 
 
+def check_action_bound(policy: PolicyConfig, scene: SceneConfig) -> None:
+    """ConfigError unless the policy's action box (its tanh range, the critic's action scale,
+    the transition guard) is the scene's velocity limit, which the env clamps to and the MPC
+    teacher labels within: either mismatch biases the data (teacher labels refused as out of
+    range, or actions stored that were never executed)."""
+    high, limit = tuple(map(float, policy.action_high)), tuple(map(float, scene.velocity_limit))
+    if high != limit:
+        raise ConfigError(f"policy.action_high {high} differs from scene {scene.name!r}'s "
+                          f"velocity_limit {limit}: set policy.action_high to the scene's limit "
+                          "(a --config file: policy: {action_high: [...]})")
+
+
 class Trainer:
     """Owns the env, the teacher, the agent and the buffer of one run; resumable.
 
@@ -388,6 +401,7 @@ class Trainer:
         self.cfg, self.ddpg, self.policy = cfg, ddpg, policy
         self.out = Path(cfg.out)
         self.scene = run_scene(cfg)
+        check_action_bound(policy, self.scene)
         self.env: OrbitEnv | None = None
         self.teacher: MPCTeacher | None = None
         if self.collects_locally:
@@ -423,8 +437,10 @@ class Trainer:
             self.agent.load_state_dict(state["agent"])
             self.episode = int(state["episode"])
             self.env_steps = int(state["env_steps"])
-            self.best_score = float(state["best_score"])
+            self.best_score = max(float(state["best_score"]), self.best_file_score())
             self.wall_s = float(state["wall_s"])
+            self.guard.rejected.update(state.get("rejected", {}))  # absent before they were kept
+            self.refused_checkpoints = int(state.get("refused_checkpoints", 0))
             if state["env_rng"] is not None and self.env is not None:  # None: no local env
                 self.env.np_random.bit_generator.state = state["env_rng"]
             torch.set_rng_state(state["torch_rng"])
@@ -444,7 +460,18 @@ class Trainer:
             self.out, self.agent, buffer, self.scene.to_dict(), self.cfg.seed, {
                 "episode": self.episode, "env_steps": self.env_steps,
                 "best_score": self.best_score, "wall_s": self.wall_s,
+                "rejected": dict(self.guard.rejected),
+                "refused_checkpoints": self.refused_checkpoints,
                 "env_rng": None if self.env is None else self.env.np_random.bit_generator.state})
+
+    def best_file_score(self) -> float:
+        """The evaluation score best.safetensors records (-inf without one): an evaluation
+        after the last checkpoint may have written it, so a resumed run must not replace it
+        with a worse actor."""
+        path = self.out / "best.safetensors"
+        if not path.exists():
+            return -np.inf
+        return float(read_policy_file(path)[1]["training"].get("eval_score", -np.inf))
 
     def save_actor(self, path: Path, **extra: Any) -> None:
         """The actor as a deployable policy file, with the scene it was trained in (unless its
@@ -522,7 +549,8 @@ class Trainer:
             log.warning("resuming %s at episode %d", self.out, self.episode)
         from torch.utils.tensorboard import SummaryWriter
 
-        tb = SummaryWriter(str(self.out / "tb"))
+        # A resumed run drops the events logged after its checkpoint, as episodes.csv does.
+        tb = SummaryWriter(str(self.out / "tb"), purge_step=self.env_steps if resumed else None)
         log_hparams(tb, self.cfg, self.ddpg, self.policy)
         episodes_csv = CsvLog(self.out / "episodes.csv", self.episode_fields(), self.episode)
         eval_fields = ["episode", "env_steps", "wall_s", "start", "mean_reward",

@@ -58,6 +58,26 @@ def test_train_logs_checkpoints_and_resumes_after_a_kill(short_scene, tmp_path):
     assert meta["scene"]["name"] == "paper"
 
 
+def test_a_resume_keeps_the_best_actors_score_and_the_health_counters(short_scene, tmp_path):
+    """An evaluation after the last checkpoint wrote best.safetensors: the resumed run takes
+    its score, not the older state's, so a worse actor cannot replace it; the rejected
+    transitions and refused checkpoints carry over instead of restarting at 0."""
+    from orbit_policy.checkpoint import load_training_state, save_training_state
+
+    out = tmp_path / "run"
+    first = make(short_scene, out, episodes=2)
+    first.guard.rejected["reward"] = 2
+    first.train(progress=False)
+    _, _, meta = load_policy(out / "best.safetensors")
+    state = load_training_state(out / "state.pt")
+    save_training_state(out / "state.pt", {**state, "best_score": -np.inf})
+    second = make(short_scene, out, episodes=3)
+    assert second.prepare()
+    assert second.best_score == meta["training"]["eval_score"] > -np.inf
+    assert second.guard.rejected_total == 2
+    assert meta["training"]["distill_lambda"] == second.agent.distill_lambda
+
+
 def test_a_run_directory_of_another_configuration_is_refused(short_scene, tmp_path):
     out = tmp_path / "run"
     make(short_scene, out, episodes=1).train(progress=False)

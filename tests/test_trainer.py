@@ -575,3 +575,18 @@ def test_distillation_learns_a_teacher_that_follows_the_shot_lag() -> None:
         for _ in range(150):
             last[shot_lag] = agent.update(batch)["distill_loss"]
     assert last[True] < 0.1 * last[False]
+
+
+def test_a_policy_box_other_than_the_scenes_velocity_limit_is_a_config_error(tmp_path):
+    """The running subject's scene allows 6 m/s: the default 3 m/s policy box would refuse
+    the teacher's faster labels; the error names both, and the matching box trains."""
+    from orbit_trainer.config import ConfigError
+    from orbit_trainer.loop import Trainer
+
+    scene = str(Path(__file__).resolve().parents[1] / "orbit_sim/scenes/shots/orbit/running.toml")
+    cfg, ddpg = TrainConfig(scene=scene, out=str(tmp_path)), DDPGConfig(buffer_size=100)
+    with pytest.raises(ConfigError, match=r"action_high \(3.0, 3.0, 1.5\) differs from .*"
+                                          r"velocity_limit \(6.0, 6.0, 1.5\)"):
+        Trainer(cfg, ddpg, PolicyConfig())
+    trainer = Trainer(cfg, ddpg, PolicyConfig(action_high=(6.0, 6.0, 1.5)))
+    assert trainer.eval_env.action_space.high.tolist() == [6.0, 6.0, 1.5]

@@ -41,6 +41,7 @@ from orbit_sim.visual_suite import visual_suite
 from orbit_sim.world import World
 from orbit_trainer.augment import PAD, augment, augment_images
 from orbit_trainer.config import DDPGConfig
+from orbit_trainer.ddpg import DDPGAgent
 
 VISUAL_SUITE = SCENES_DIR / "suite_visual"
 POSES = [((0.0, 0.0, 2.5), 0.785), ((0.0, 20.0, 2.5), -0.6), ((10.0, 4.0, 3.0), 1.57)]
@@ -215,6 +216,34 @@ def test_shift_is_a_translation_with_replicated_edges():
                  if torch.equal(out, img[(torch.arange(84) + dy).clamp(0, 83)][
                      :, (torch.arange(84) + dx).clamp(0, 83)])]
         assert len(found) == 1
+
+
+def test_a_sequences_frames_share_their_draw_and_sequences_differ():
+    """(B, T, H, W, 3): each window's T frames are shifted and colour-jittered as one (DrQ's
+    frame stack), while the windows draw apart."""
+    frame = _images(lead=(1,))[0]
+    x = frame.expand(3, 4, 84, 84, 3).contiguous()  # 3 windows of 4 equal frames
+    y = augment(x, ("shift", "color"), torch.Generator().manual_seed(5))
+    for window in y:
+        assert all(torch.equal(f, window[0]) for f in window)
+    assert not (torch.equal(y[0, 0], y[1, 0]) and torch.equal(y[1, 0], y[2, 0]))
+
+
+def test_the_agents_augmented_updates_are_seeded_and_resume():
+    """Two agents of one seed make the same augmented updates (their own generator, not
+    torch's global one), and a reloaded state draws on as the original does."""
+    from tests.test_trainer import TINY, random_batch
+
+    cfg = DDPGConfig(augment=("shift", "color", "noise"))
+    a, b = DDPGAgent(TINY, cfg, seed=3), DDPGAgent(TINY, cfg, seed=3)
+    torch.manual_seed(0)
+    first = a.update(random_batch(8))
+    torch.manual_seed(1)  # the global generator does not matter
+    assert b.update(random_batch(8)) == first
+    state = a.state_dict()
+    resumed = DDPGAgent(TINY, cfg, seed=99)
+    resumed.load_state_dict(state)
+    assert resumed.update(random_batch(8, seed=1)) == a.update(random_batch(8, seed=1))
 
 
 class _Batch(NamedTuple):
@@ -398,9 +427,9 @@ def test_the_agent_trains_on_augmented_images_only_when_asked(monkeypatch):
         terminated=torch.zeros(n))
     seen = []
 
-    def spy(window, names):
+    def spy(window, names, generator):
         seen.append(names)
-        return augment_images(window, names)
+        return augment_images(window, names, generator)
 
     monkeypatch.setattr("orbit_trainer.ddpg.augment_images", spy)
     cfg = PolicyConfig(image_size=size, hidden=64)
