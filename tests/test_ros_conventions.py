@@ -215,8 +215,12 @@ def test_two_namespaced_teacher_graphs_share_a_domain_without_cross_talk(
     for ns, start in starts.items():
         summary = tmp_path / f"{ns[1:]}.json"
         extra = ("--record", str(bag)) if ns == "/drone1" else ()
+        # The settle time lets the recorder discover the teacher too (the sim's barrier waits
+        # for the recorder's image subscription and the teacher's /cmd_vel, not for the two
+        # to match each other), or a loaded machine records no teacher/cmd_vel.
         runs[ns] = (summary, launch(procs, ros_domain, "teacher", "--namespace", ns,
                                     "--set", "sim.mode=lockstep",
+                                    "--set", "sim.lockstep_settle=3.0",
                                     "--set", f"sim.start={start[0]},{start[1]}",
                                     "--steps", str(STEPS), "--summary", str(summary), *extra))
     publishers: dict[str, int] = {}
