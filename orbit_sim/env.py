@@ -51,7 +51,7 @@ from orbit_sim.calibrate import calibrated
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.rewards import reward_terms
-from orbit_sim.scene import SceneConfig, SceneError, load_scene
+from orbit_sim.scene import SceneConfig, SceneError, load_scene, with_box_offsets
 from orbit_sim.shots import Shot, ShotReference, get_shot
 from orbit_sim.shots.base import registered_shots
 from orbit_sim.shots.orbit import OrbitReference
@@ -61,6 +61,9 @@ from orbit_sim.world import World
 
 log = logging.getLogger(__name__)
 
+JITTER_TRIES = 20
+"""Draws of a reset's box jitter before the file's placement is kept (a moving subject's
+path must clear the moved boxes)."""
 REFERENCE_HORIZON = 10
 """Steps of q_d handed to the teacher in ``info["ground_truth"].q_ref`` (the MPC horizon)."""
 
@@ -211,6 +214,16 @@ class OrbitEnv(gym.Env):
                     break
         return np.array([*xy, s.start_altitude])
 
+    def _jitter_offsets(self, s: SceneConfig) -> np.ndarray:
+        """Per-box x, y offsets of a training reset, uniform in +-jitter, redrawn (at most
+        JITTER_TRIES times) while the moving subject's path would pass a moved box closer than
+        its margin; none (the file's boxes, which the scene check cleared) if no draw does."""
+        for _ in range(JITTER_TRIES):
+            offsets = self.np_random.uniform(-s.jitter, s.jitter, self._offsets.shape)
+            if self.subject.clears(with_box_offsets(s, offsets)):
+                return offsets
+        return np.zeros_like(self._offsets)
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None,
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Start an episode: ``options`` may name ``start`` (x, y) or ``start_index`` and
@@ -226,7 +239,8 @@ class OrbitEnv(gym.Env):
                            **options}
         s = self.scene
         if s.jitter > 0:
-            self._offsets = self.np_random.uniform(-s.jitter, s.jitter, self._offsets.shape)
+            self._offsets = self._jitter_offsets(s)
+            self.subject.place(with_box_offsets(s, self._offsets))
             self.world.move_boxes(self._offsets)
             self.obstacles = Obstacles.from_scene(s, self._offsets)
             self._spheres = s.spheres()

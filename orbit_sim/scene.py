@@ -579,6 +579,14 @@ PATH_SAMPLE_M = 0.05
 """Spacing (m) at which a waypoint path is checked against the boxes."""
 
 
+def with_box_offsets(scene: SceneConfig, offsets: np.ndarray) -> SceneConfig:
+    """``scene`` with each box's centre moved by its x, y ``offsets`` (B, 2): a jittered
+    training reset's boxes."""
+    boxes = tuple(dataclasses.replace(b, center=tuple(float(v) for v in np.add(b.center, o)))
+                  for b, o in zip(scene.boxes, np.asarray(offsets, float), strict=True))
+    return dataclasses.replace(scene, boxes=boxes)
+
+
 def subject_clearance(scene: SceneConfig, xy: np.ndarray) -> np.ndarray:
     """Planar gap (m) between the subject's cylinder centred at each point of ``xy`` (S, 2)
     and the nearest box or arena edge, (S,); negative when it overlaps one."""

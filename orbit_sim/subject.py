@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orbit_sim.scene import SceneConfig, SubjectPath, subject_clearance
+from orbit_sim.scene import PATH_SAMPLE_M, SceneConfig, SubjectPath, subject_clearance
 
 LOOKAHEAD_S = 2.0
 """How far ahead (s of walking) the random walk looks for what it must turn away from."""
@@ -187,6 +187,24 @@ class SubjectMotion:
             self.state = SubjectState(np.asarray(start, float),
                                       path.speed * np.array([math.cos(h), math.sin(h)]), h)
         return self.state
+
+    def clears(self, scene: SceneConfig) -> bool:
+        """Whether the path keeps its margin from the boxes of ``scene`` (this scene with its
+        boxes moved, as a jittered reset moves them): a waypoint path all along, a walk at its
+        start (from there it steers clear by itself)."""
+        path = self.path
+        if path is None:
+            return True
+        if path.kind == "waypoints":
+            line = path_samples(self._points(), path.loop, path.speed / path.turn_rate_max,
+                                PATH_SAMPLE_M)
+        else:
+            line = np.asarray(scene.target.position, float)
+        return bool(subject_clearance(scene, line).min() >= path.margin)
+
+    def place(self, scene: SceneConfig) -> None:
+        """Move among the boxes of ``scene`` (a reset's jittered boxes) from now on."""
+        self.scene = scene
 
     def _points(self) -> np.ndarray:
         return np.array([self.scene.target.position, *self.path.waypoints], float)

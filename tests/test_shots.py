@@ -364,3 +364,32 @@ def test_orbit_eval_takes_the_shot_type_and_its_parameters():
     scene = load_scene("paper", calibrated=False).with_shot(**shot_overrides(args))
     assert scene.orbit.shot == "flyby" and dict(scene.orbit.params) == {"start": -6.0,
                                                                        "end": 6.0}
+
+
+def test_box_jitter_never_moves_a_box_onto_the_subjects_path(paper):
+    """Jitter of 1.5 m could push the box at (17.2, 10) within the margin of a path ending at
+    (14.5, 10): such draws are redrawn, so every reset's moved boxes keep the path clear,
+    while the boxes still move, and the subject walks among the boxes as they stand."""
+    from orbit_sim.scene import with_box_offsets
+    from orbit_sim.subject import path_samples
+
+    scene = dataclasses.replace(_with_path(paper, waypoints=((14.5, 10.0),)), jitter=1.5,
+                                calibration=None)
+    env = OrbitEnv(scene)
+    path = scene.subject.path
+    line = path_samples(np.array([scene.target.position, *path.waypoints]), path.loop,
+                        path.speed / path.turn_rate_max, 0.05)
+    centers = np.array([b.center for b in scene.boxes])
+    moved = []
+    for seed in range(30):
+        env.reset(seed=seed)
+        offsets = (env.obstacles.lo + env.obstacles.hi)[:, :2] / 2 - centers
+        assert subject_clearance(with_box_offsets(scene, offsets), line).min() >= path.margin
+        np.testing.assert_allclose([b.center for b in env.subject.scene.boxes],
+                                   centers + offsets)
+        moved.append(offsets[1, 0])
+    env.close()
+    assert min(moved) < -0.2 and np.ptp(moved) > 1.0  # jittered, just not onto the path
+    left = np.zeros_like(centers)
+    left[1, 0] = -1.5
+    assert subject_clearance(with_box_offsets(scene, left), line).min() < path.margin
