@@ -19,7 +19,7 @@ Outputs (``BridgeConfig.output``):
   MAVROS reads as local ENU and converts to NED itself. The base_link command is rotated by
   the camera heading (the yaw of ``/odom``) into ENU; ``frame_id`` is :data:`MAVROS_FRAME`
   (``map``, the frame MAVROS publishes its local position in; MAVROS does not read the
-  setpoint's frame_id). Without a heading yet the stream stays zero;
+  setpoint's frame_id);
 * ``ardupilot``: ArduPilot's DDS ``/ap/cmd_vel`` (``TwistStamped``) in the body frame, which
   ArduPilot selects with ``frame_id`` :data:`ARDUPILOT_BODY_FRAME` (``base_link``; ``map``
   would be ENU): the base_link command unrotated.
@@ -28,9 +28,11 @@ For ``mavros`` and ``ardupilot`` the angular z is the yaw rate of the camera hea
 wrapped difference of the last two odometry headings over the difference of their stamps
 (0 until two headings with increasing stamps are in). The sim's odometry carries no yaw
 rate of its own, and the heading is turned by the image tracker, so this is the rate the
-tracker turned the camera over the last odometry period. Heading and rate are held as last
-received: only the command goes stale (the flight controller that publishes the odometry
-watches its own estimator).
+tracker turned the camera over the last odometry period. Both outputs depend on the
+heading, so the heading goes stale like the command: a tick sends zero (hold) while the last
+heading arrived more than ``command_timeout`` before the next tick (before the first one too),
+so a dead odometry stream neither rotates the command by a frozen yaw nor keeps the drone
+turning at the last rate. Each :class:`Setpoint` says why it was sent (``reason``).
 
 Onboard: standard library and numpy only.
 """
@@ -69,8 +71,9 @@ class BridgeConfig:
     rate_hz: float = 20.0
     """Setpoint stream rate (Hz); PX4 offboard needs more than 2 Hz."""
     command_timeout: float = 0.5
-    """Zero velocity goes out no later than this (s) after the last fresh command; keep it
-    below the flight stack's own timeout (PX4 ``COM_OF_LOSS_T``, 1 s by default)."""
+    """Zero velocity goes out no later than this (s) after the last fresh command (or, for
+    ``mavros`` and ``ardupilot``, the last odometry heading); keep it below the flight
+    stack's own timeout (PX4 ``COM_OF_LOSS_T``, 1 s by default)."""
 
     def __post_init__(self) -> None:
         if self.output not in OUTPUTS:
@@ -99,6 +102,9 @@ class Setpoint:
     """The output's frame (:data:`FRAME_IDS`)."""
     held: bool
     """True when it carries a fresh command, False for the zero of a stale or missing one."""
+    reason: str
+    """Why: ``command`` (held), or the zero's cause: ``no command``, ``stale command``, ``no
+    heading``, ``stale heading`` (:class:`Bridge`), ``shutdown``."""
 
 
 def base_to_enu(velocity: np.ndarray, yaw: float) -> np.ndarray:
@@ -124,6 +130,8 @@ class Bridge:
     """Yaw rate of the camera heading over the last odometry period (rad/s)."""
     yaw_stamp: float = field(default=-math.inf, init=False)
     """Stamp (s) of the last heading."""
+    heading_t: float = field(default=-math.inf, init=False)
+    """Arrival time (s, the clock of the commands' times) of the last heading."""
     next_tick: float = field(default=-math.inf, init=False)
     """When the next stream tick is due (s)."""
 
@@ -134,36 +142,45 @@ class Bridge:
             raise ValueError(f"command must be 3 finite values, got {v!r}")
         self.command, self.command_t = v.copy(), float(t)
 
-    def on_heading(self, yaw: float, stamp: float) -> None:
-        """The camera heading ``yaw`` (rad) of odometry stamped ``stamp`` (s)."""
+    def on_heading(self, yaw: float, stamp: float, t: float) -> None:
+        """The camera heading ``yaw`` (rad) of odometry stamped ``stamp`` (s), arrived at
+        ``t``."""
         if not (math.isfinite(yaw) and math.isfinite(stamp)):
             raise ValueError(f"heading and stamp must be finite, got {yaw}, {stamp}")
         if self.yaw is not None and stamp > self.yaw_stamp:
             self.yaw_rate = wrap_angle(yaw - self.yaw) / (stamp - self.yaw_stamp)
         elif self.yaw is not None and stamp < self.yaw_stamp:
             self.yaw_rate = 0.0  # a restarted stream: no rate until the next heading
-        self.yaw, self.yaw_stamp = float(yaw), float(stamp)
+        self.yaw, self.yaw_stamp, self.heading_t = float(yaw), float(stamp), float(t)
+
+    def _fresh(self, arrived: float, t: float) -> bool:
+        """Whether what arrived at ``arrived`` will not be older than ``command_timeout``
+        when the tick after ``t`` replaces this one."""
+        return t + self.cfg.period - arrived <= self.cfg.command_timeout
 
     def fresh(self, t: float) -> bool:
         """Whether the held command may still be sent at ``t``: it will not be older than
         ``command_timeout`` when the next tick replaces it."""
-        return self.command is not None and t + self.cfg.period - self.command_t <= (
-            self.cfg.command_timeout)
+        return self.command is not None and self._fresh(self.command_t, t)
 
     def setpoint(self, t: float) -> Setpoint:
         """What to send at ``t``: the held command in the output's frame, or zero."""
         output = self.cfg.output
         frame = FRAME_IDS[output]
-        if not self.fresh(t) or (output == "mavros" and self.yaw is None):
-            return self.zero()
+        if not self.fresh(t):
+            return self.zero("no command" if self.command is None else "stale command")
         if output == "twist":
-            return Setpoint(self.command.copy(), 0.0, frame, held=True)
+            return Setpoint(self.command.copy(), 0.0, frame, held=True, reason="command")
+        if self.yaw is None:
+            return self.zero("no heading")
+        if not self._fresh(self.heading_t, t):
+            return self.zero("stale heading")
         linear = base_to_enu(self.command, self.yaw) if output == "mavros" else self.command.copy()
-        return Setpoint(linear, self.yaw_rate, frame, held=True)
+        return Setpoint(linear, self.yaw_rate, frame, held=True, reason="command")
 
-    def zero(self) -> Setpoint:
-        """Zero velocity and yaw rate in the output's frame."""
-        return Setpoint(np.zeros(3), 0.0, FRAME_IDS[self.cfg.output], held=False)
+    def zero(self, reason: str = "shutdown") -> Setpoint:
+        """Zero velocity and yaw rate in the output's frame, sent for ``reason``."""
+        return Setpoint(np.zeros(3), 0.0, FRAME_IDS[self.cfg.output], held=False, reason=reason)
 
     def tick(self, t: float) -> Setpoint | None:
         """The setpoint of the stream tick due at ``t``, or None before it is due.

@@ -6,13 +6,16 @@ command (Twist, base_link; parameter ``cmd_vel_topic``, default ``/cmd_vel``) an
 ``mavros`` and ``ardupilot`` outputs, ``/odom`` (the camera heading), and streams the
 output of :class:`orbit_policy.bridge.Bridge` on a steady (wall-clock) timer at ``rate_hz``:
 the last command, held, or zero velocity from ``command_timeout`` after the last fresh one
-on (so also when the policy node or its images die). Parameter ``output`` picks the message
-and frame (see :mod:`orbit_policy.bridge`), ``output_topic`` the topic ('' = the output's
-default, :data:`orbit_policy.bridge.OUTPUT_TOPICS`: ``/flight/cmd_vel`` for ``twist``, so it
-never collides with its input). TwistStamped setpoints are stamped with the node's clock
-(sim time under ``use_sim_time``). Malformed commands and odometry are logged (throttled,
-truncated) and dropped; ``/bridge/stats`` (every second) counts what was sent and dropped.
-On shutdown the node sends a final zero setpoint.
+on (so also when the policy node or its images die); for ``mavros`` and ``ardupilot`` also
+from ``command_timeout`` after the last odometry on (a throttled warning says so). Parameter
+``output`` picks the message and frame (see :mod:`orbit_policy.bridge`), ``output_topic``
+the topic ('' = the output's default, :data:`orbit_policy.bridge.OUTPUT_TOPICS`:
+``/flight/cmd_vel`` for ``twist``, so it never collides with its input). TwistStamped
+setpoints are stamped with the node's clock (sim time under ``use_sim_time``). Malformed
+commands and odometry are logged (throttled, truncated) and dropped; ``bridge/stats`` (every
+second) counts what was sent and dropped: ``sent``, ``zeros``, ``commands``, ``bad_msgs``
+and ``stale``, the zeros sent for a stale heading (its growth makes the node's
+``/diagnostics`` WARN). On shutdown the node sends a final zero setpoint.
 
 Onboard: imports rclpy, the message packages, orbit_msgs_py, orbit_policy and numpy.
 """
@@ -27,6 +30,7 @@ from nav_msgs.msg import Odometry
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import RELIABLE_QOS
 from orbit_msgs_py.runtime import (
+    WARN_THROTTLE_S,
     NodeStartError,
     OrbitNode,
     publish_final_zero,
@@ -39,9 +43,6 @@ from orbit_policy.bridge import OUTPUT_TOPICS, OUTPUTS, Bridge, BridgeConfig, Se
 
 STATS_TOPIC = "bridge/stats"
 STATS_PERIOD_S = 1.0
-WARN_THROTTLE_S = 2.0
-LOG_TEXT_MAX = 120
-"""Longest part of a rejected message's error text that is logged (it may quote the input)."""
 
 
 class BridgeNode(OrbitNode):
@@ -56,7 +57,7 @@ class BridgeNode(OrbitNode):
                 rate_hz=self.param("rate_hz", d.rate_hz, "setpoint stream rate (Hz)"),
                 command_timeout=self.param("command_timeout", d.command_timeout,
                                            "zero velocity this long after the last fresh "
-                                           "command (s)"))
+                                           "command or odometry (s)"))
         except ValueError as exc:
             raise NodeStartError(str(exc)) from None
         self.bridge = Bridge(cfg)
@@ -70,7 +71,7 @@ class BridgeNode(OrbitNode):
             self.contract_subscription("odom", self.on_odom)
         self.steady_timer(cfg.period, self.on_tick)
         self.steady_timer(STATS_PERIOD_S, self.on_stats)
-        self.counts = {"sent": 0, "zeros": 0, "commands": 0, "bad_msgs": 0}
+        self.counts = {"sent": 0, "zeros": 0, "commands": 0, "stale": 0}
         self.get_logger().info(f"bridge {cfg} -> {self.out_pub.topic_name}")
 
     def on_cmd(self, msg: Twist) -> None:
@@ -86,15 +87,9 @@ class BridgeNode(OrbitNode):
         """Take the camera heading."""
         try:
             yaw = codecs.decode_odom(msg).yaw
-            self.bridge.on_heading(yaw, codecs.ns_to_sec(codecs.stamp_ns(msg)))
+            self.bridge.on_heading(yaw, codecs.ns_to_sec(codecs.stamp_ns(msg)), time.monotonic())
         except (MessageError, ValueError) as exc:
             self.reject("odometry", exc)
-
-    def reject(self, what: str, exc: Exception) -> None:
-        self.counts["bad_msgs"] += 1
-        self.get_logger().warn(f"dropped a malformed {what} message "
-                               f"({self.counts['bad_msgs']} so far): {str(exc)[:LOG_TEXT_MAX]}",
-                               throttle_duration_sec=WARN_THROTTLE_S)
 
     def on_tick(self) -> None:
         """Send the stream's setpoint of this tick."""
@@ -104,6 +99,10 @@ class BridgeNode(OrbitNode):
         self.out_pub.publish(self.encode(sp))
         self.counts["sent"] += 1
         self.counts["zeros"] += not sp.held
+        if sp.reason == "stale heading":
+            self.counts["stale"] += 1
+            self.get_logger().warn("no odometry for command_timeout: sending zero velocity",
+                                   throttle_duration_sec=WARN_THROTTLE_S)
 
     def encode(self, sp: Setpoint) -> Twist | TwistStamped:
         """The output message of a setpoint."""
@@ -114,7 +113,7 @@ class BridgeNode(OrbitNode):
 
     def on_stats(self) -> None:
         self.stats_pub.publish(stats_message("orbit/bridge", self.get_clock().now().nanoseconds,
-                                             self.counts))
+                                             {**self.counts, "bad_msgs": self.bad_msgs}))
 
     def on_shutdown(self) -> None:
         """Leave a zero setpoint behind."""

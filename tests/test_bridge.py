@@ -21,6 +21,7 @@ from orbit_msgs_py.contract import RELIABLE_QOS, STEP_NS, TOPICS
 from orbit_msgs_py.runtime import STATS_QOS, stats_values
 from orbit_policy.bridge import (
     ARDUPILOT_BODY_FRAME,
+    FRAME_IDS,
     MAVROS_FRAME,
     OUTPUT_TOPICS,
     Bridge,
@@ -57,7 +58,7 @@ def bridge(output: str, **kw: float) -> Bridge:
 def test_mavros_rotates_the_command_by_the_camera_heading_into_enu(yaw: float,
                                                                   enu: list[float]) -> None:
     b = bridge("mavros")
-    b.on_heading(yaw, 0.0)
+    b.on_heading(yaw, 0.0, 0.0)
     b.on_command(CMD, 0.0)
     sp = b.setpoint(0.0)
     np.testing.assert_allclose(sp.linear, enu, atol=1e-12)
@@ -74,7 +75,7 @@ def test_enu_rotation_is_the_inverse_of_the_sims_base_link_conversion() -> None:
 
 def test_ardupilot_sends_the_body_frame_command_unrotated() -> None:
     b = bridge("ardupilot")
-    b.on_heading(1.2, 0.0)
+    b.on_heading(1.2, 0.0, 0.0)
     b.on_command(CMD, 0.0)
     sp = b.setpoint(0.0)
     np.testing.assert_array_equal(sp.linear, CMD)
@@ -84,8 +85,8 @@ def test_ardupilot_sends_the_body_frame_command_unrotated() -> None:
 def test_twist_passes_the_command_on_without_yaw_rate() -> None:
     b = bridge("twist")
     b.on_command(CMD, 0.0)
-    b.on_heading(0.0, 0.0)
-    b.on_heading(0.4, 0.4)
+    b.on_heading(0.0, 0.0, 0.0)
+    b.on_heading(0.4, 0.4, 0.0)
     sp = b.setpoint(0.0)
     np.testing.assert_array_equal(sp.linear, CMD)
     assert sp.yaw_rate == 0.0 and sp.frame_id == ""
@@ -96,33 +97,57 @@ def test_twist_passes_the_command_on_without_yaw_rate() -> None:
 def test_angular_z_is_the_yaw_rate_of_the_camera_heading(output: str) -> None:
     b = bridge(output)
     b.on_command(CMD, 0.0)
-    b.on_heading(0.2, 10.0)
+    b.on_heading(0.2, 10.0, 0.0)
     assert b.setpoint(0.0).yaw_rate == 0.0  # one heading: no rate yet
-    b.on_heading(0.3, 10.4)
+    b.on_heading(0.3, 10.4, 0.0)
     assert b.setpoint(0.0).yaw_rate == pytest.approx(0.25)
-    b.on_heading(3.1, 10.8)
-    b.on_heading(-3.1, 11.2)  # across +-pi: turned +0.083 rad, not -6.2
+    b.on_heading(3.1, 10.8, 0.0)
+    b.on_heading(-3.1, 11.2, 0.0)  # across +-pi: turned +0.083 rad, not -6.2
     assert b.setpoint(0.0).yaw_rate == pytest.approx((2 * math.pi - 6.2) / 0.4)
-    b.on_heading(-3.1, 11.2)  # the same stamp again: the rate stays
+    b.on_heading(-3.1, 11.2, 0.0)  # the same stamp again: the rate stays
     assert b.setpoint(0.0).yaw_rate == pytest.approx((2 * math.pi - 6.2) / 0.4)
-    b.on_heading(1.0, 0.0)  # a restarted stream
+    b.on_heading(1.0, 0.0, 0.0)  # a restarted stream
     assert b.setpoint(0.0).yaw_rate == 0.0
 
 
-def test_mavros_streams_zero_until_a_heading_is_known() -> None:
-    b = bridge("mavros")
+@pytest.mark.parametrize("output", ["mavros", "ardupilot"])
+def test_the_heading_outputs_stream_zero_until_a_heading_is_known(output: str) -> None:
+    b = bridge(output)
     b.on_command(CMD, 0.0)
     sp = b.setpoint(0.0)
-    assert not sp.held and not sp.linear.any() and sp.frame_id == MAVROS_FRAME
-    assert bridge("ardupilot").setpoint(0.0).yaw_rate == 0.0
+    assert not sp.held and not sp.linear.any() and sp.yaw_rate == 0.0
+    assert sp.frame_id == FRAME_IDS[output] and sp.reason == "no heading"
+
+
+@pytest.mark.parametrize("output", ["mavros", "ardupilot"])
+def test_a_stale_heading_zeroes_the_stream_while_the_command_stays_fresh(output: str) -> None:
+    """Odometry stops at t = 0 while commands keep coming: no later than command_timeout on,
+    the stream holds (zero velocity and yaw rate) instead of rotating by the frozen heading at
+    the last rate; the next heading resumes it."""
+    b = bridge(output, rate_hz=20.0, command_timeout=0.5)
+    b.on_heading(0.0, 10.0, 0.0)
+    b.on_heading(0.2, 10.4, 0.0)  # turning at 0.5 rad/s
+    ticks = np.arange(0, 21) * 0.05
+    stream = []
+    for t in ticks:
+        b.on_command(CMD, t)
+        stream.append(b.setpoint(t))
+    held = [t for t, sp in zip(ticks, stream, strict=True) if sp.held]
+    assert held and all(sp.yaw_rate == pytest.approx(0.5) for sp in stream if sp.held)
+    first_zero = next(t for t, sp in zip(ticks, stream, strict=True) if not sp.held)
+    assert 0.5 - 0.05 < first_zero <= 0.5 and max(held) < first_zero
+    for sp in stream[len(held):]:
+        assert sp.reason == "stale heading" and not sp.linear.any() and sp.yaw_rate == 0.0
+    b.on_heading(0.3, 10.8, 1.0)
+    assert b.setpoint(1.0).held and b.setpoint(1.0).reason == "command"
 
 
 # --- the core: hold, timeout, rate -----------------------------------------------------------
 
 
 def test_holds_the_command_and_zeroes_it_no_later_than_the_timeout() -> None:
-    b = bridge("ardupilot", rate_hz=20.0, command_timeout=0.5)
-    assert not b.setpoint(0.0).held  # nothing commanded yet: zero
+    b = bridge("twist", rate_hz=20.0, command_timeout=0.5)
+    assert b.setpoint(0.0).reason == "no command"  # nothing commanded yet: zero
     b.on_command(CMD, 100.0)
     for t in (100.0, 100.2, 100.44):
         sp = b.setpoint(t)
@@ -131,7 +156,7 @@ def test_holds_the_command_and_zeroes_it_no_later_than_the_timeout() -> None:
     # From here the next tick (one period on) would come after the timeout: zero now.
     for t in (100.451, 100.5, 130.0):
         sp = b.setpoint(t)
-        assert not sp.held and not sp.linear.any() and sp.yaw_rate == 0.0
+        assert not sp.held and not sp.linear.any() and sp.reason == "stale command"
     b.on_command(-CMD, 130.0)  # a fresh command resumes
     np.testing.assert_array_equal(b.setpoint(130.0).linear, -CMD)
 
@@ -170,7 +195,7 @@ def test_config_and_inputs_are_checked() -> None:
         with pytest.raises(ValueError):
             b.on_command(np.array(bad), 0.0)
     with pytest.raises(ValueError):
-        b.on_heading(math.inf, 0.0)
+        b.on_heading(math.inf, 0.0, 0.0)
     assert b.command is None and b.yaw is None
 
 
