@@ -16,8 +16,16 @@ keeps the UAV above them (see :class:`ReturnMemory`).
 The shield never adds velocity of its own: the result is never faster than the command
 (``removed >= 0``).
 
-Onboard code: numpy only (no ROS, simulator, MPC or torch), so the shield node and
-``orbit eval --shield`` run the same code.
+The shield node's inputs (:class:`ShieldInputs`): an input's age is the longer of its stamp
+age (the node clock's now minus its header stamp) and its receipt age (the steady clock's now
+minus when it arrived), so a dead source, a stopped clock (sim time before the first
+``/clock`` or after the sim stalls) and a skewed one all make it stale; a message stamped more
+than ``future_tolerance`` ahead of the node clock is refused. Each scan is paired with the
+odometry of its exact stamp (:class:`~orbit_msgs_py.stamp_join.StampJoin`), in either arrival
+order, for the memory.
+
+Onboard code: numpy and the standard library only (no ROS, simulator, MPC or torch), so the
+shield node and ``orbit eval --shield`` run the same code.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from orbit_msgs_py.names import STEP_S
+from orbit_msgs_py.stamp_join import StampJoin
 
 PASSES = 8
 """Passes before the final scaling (2-D: they converge in a few)."""
@@ -61,7 +70,15 @@ class ShieldConfig:
     ceiling: float = 7.0
     """Highest altitude (m, odom z) the command may climb to."""
     scan_timeout: float = 1.0
-    """A scan (or altitude) older than this (s) is stale: the shield commands hover."""
+    """A scan (or altitude) older than this (s) is stale: the shield commands hover. Older by
+    its stamp (node clock) or by its arrival (steady clock), see :class:`Received`; a
+    lockstep sim, whose clock stops while it waits for the policy, must re-publish the
+    waiting step more often (its ``lockstep_resend``)."""
+    future_tolerance: float = STEP_S
+    """How far (s) a scan's or odometry's stamp may be ahead of the node clock (clock skew;
+    one sim step: a step's ``/clock`` may arrive after its scan); one further ahead is
+    dropped as invalid (so is every stamped message before a sim's first ``/clock``, while
+    the node clock reads 0)."""
     beams: int = 360
     """Beams a scan must have (the node drops other scans as malformed)."""
     uav_radius: float = 0.3
@@ -75,9 +92,10 @@ class ShieldConfig:
     def __post_init__(self) -> None:
         if not (self.clearance > 0 and self.margin >= 0 and self.period > 0
                 and self.scan_timeout > 0 and self.beams > 0 and self.memory >= 0
-                and 0 <= self.uav_radius < self.clearance):
+                and self.future_tolerance >= 0 and 0 <= self.uav_radius < self.clearance):
             raise ValueError(f"shield: clearance, period, scan_timeout, beams > 0; margin, "
-                             f"memory >= 0; 0 <= uav_radius < clearance (got {self})")
+                             f"memory, future_tolerance >= 0; 0 <= uav_radius < clearance "
+                             f"(got {self})")
         if not self.floor < self.ceiling:
             raise ValueError(f"shield: floor {self.floor} must be below ceiling {self.ceiling}")
 
@@ -321,3 +339,108 @@ class Shield:
         changed = bool(np.abs(out - cmd).max() > TOLERANCE)
         removed = max(float(np.linalg.norm(cmd) - np.linalg.norm(out)), 0.0)
         return ShieldResult(out, changed, removed, reason)
+
+
+@dataclass(frozen=True)
+class Received:
+    """When one input's last message was stamped and when it arrived."""
+
+    stamp_ns: int
+    """Its header stamp (ns, the sender's clock: sim time under ``use_sim_time``, else wall)."""
+    receipt_s: float
+    """When it arrived (s, the receiver's steady clock)."""
+
+    def age(self, now_ns: int, steady_s: float) -> float:
+        """Seconds since it was stamped (node clock ``now_ns``) or since it arrived (steady
+        clock ``steady_s``), whichever is longer: a stopped or lagging node clock leaves the
+        receipt age growing, a sender whose clock runs ahead the stamp age."""
+        return max((now_ns - self.stamp_ns) * 1e-9, steady_s - self.receipt_s)
+
+
+class ShieldInputs:
+    """The shield node's inputs, ROS-free: the latest scan and odometry, each with its
+    :class:`Received`, and the scans paired with the odometry of their stamps.
+
+    A scan and the odometry of the same stamp (the sim stamps every message of a step alike)
+    are joined in either arrival order; the pair is remembered (:meth:`Shield.remember`) and
+    the pose is the latest scan's for the memory in :meth:`limit` (None until its odometry is
+    in: the memory is then left out). Odometry stamped unlike any scan (a drone whose LiDAR and
+    odometry are not stamped together) pairs none, so nothing is remembered. Times: ``now_ns``
+    is the node clock, ``steady_s`` the steady clock, at the call.
+    """
+
+    def __init__(self, shield: Shield) -> None:
+        self.shield = shield
+        self.cfg = shield.cfg
+        self.ranges: np.ndarray | None = None
+        """The latest scan's ranges (None before the first)."""
+        self.angles = np.zeros(0)
+        """Its beam angles (rad)."""
+        self._geometry: tuple[float, float, int] | None = None
+        self.range_max = np.inf
+        self.scan: Received | None = None
+        self.scan_pose: tuple[float, float, float] | None = None
+        """The odometry pose (x, y, yaw) of the latest scan's stamp (None: not in yet)."""
+        self.odom: Received | None = None
+        self.altitude: float | None = None
+        """The latest odometry's z (m)."""
+        self.join = StampJoin(("scan", "odom"))
+        self.future_stamps = 0
+        """Messages refused for a stamp more than ``future_tolerance`` ahead."""
+
+    def _check_stamp(self, what: str, stamp_ns: int, now_ns: int) -> None:
+        lead = (stamp_ns - now_ns) * 1e-9
+        if lead > self.cfg.future_tolerance:
+            self.future_stamps += 1
+            raise ValueError(f"{what} stamped {lead:.3g} s ahead of the node clock (more than "
+                             f"future_tolerance {self.cfg.future_tolerance:g} s)")
+
+    def add_scan(self, ranges: np.ndarray, angle_min: float, angle_increment: float,
+                 range_max: float, stamp_ns: int, now_ns: int, steady_s: float) -> None:
+        """Take a scan; ValueError (nothing taken) for one stamped too far ahead."""
+        self._check_stamp("scan", stamp_ns, now_ns)
+        geometry = (angle_min, angle_increment, len(ranges))
+        if geometry != self._geometry:
+            self._geometry = geometry
+            self.angles = angle_min + angle_increment * np.arange(len(ranges))
+        if self.scan is None or stamp_ns != self.scan.stamp_ns:
+            self.scan_pose = None
+        self.ranges, self.range_max = ranges, range_max
+        self.scan = Received(stamp_ns, steady_s)
+        self._pair(stamp_ns, scan=(ranges, self.angles, range_max))
+
+    def add_odom(self, pose: tuple[float, float, float], altitude: float, stamp_ns: int,
+                 now_ns: int, steady_s: float) -> None:
+        """Take an odometry pose (x, y, yaw) and altitude; ValueError (nothing taken) for one
+        stamped too far ahead."""
+        self._check_stamp("odometry", stamp_ns, now_ns)
+        self.odom, self.altitude = Received(stamp_ns, steady_s), altitude
+        self._pair(stamp_ns, odom=(pose, altitude))
+
+    def _pair(self, stamp_ns: int, **part: tuple) -> None:
+        self.join.add(stamp_ns, **part)
+        if not self.join.ready(stamp_ns):
+            return
+        parts = self.join.take(stamp_ns)
+        ranges, angles, range_max = parts["scan"]
+        pose, altitude = parts["odom"]
+        self.shield.remember(stamp_ns * 1e-9, ranges, angles, range_max, pose, altitude)
+        if self.scan is not None and stamp_ns == self.scan.stamp_ns:
+            self.scan_pose = pose
+
+    def age(self, now_ns: int, steady_s: float) -> float | None:
+        """The age (s) of the older of scan and odometry (inf without odometry), None before
+        the first scan."""
+        if self.scan is None:
+            return None
+        odom = np.inf if self.odom is None else self.odom.age(now_ns, steady_s)
+        return max(self.scan.age(now_ns, steady_s), odom)
+
+    def limit(self, command: np.ndarray, now_ns: int, steady_s: float) -> ShieldResult:
+        """:meth:`Shield.limit` of ``command`` with the latest scan, the altitude while the
+        odometry is fresh (else None: hover) and the latest scan's pose."""
+        fresh = self.odom is not None and self.odom.age(now_ns, steady_s) <= self.cfg.scan_timeout
+        return self.shield.limit(command, self.ranges, self.angles,
+                                 self.altitude if fresh else None,
+                                 None if self.scan is None else self.scan.age(now_ns, steady_s),
+                                 self.range_max, self.scan_pose)

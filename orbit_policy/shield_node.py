@@ -3,18 +3,25 @@
 Subscribes ``/policy/cmd_vel`` (Twist, base_link), ``/scan`` (LaserScan, sensor QoS) and
 ``/odom`` (its z is the altitude); publishes ``/cmd_vel`` (Twist). Each policy command is
 limited by :class:`orbit_policy.shield.Shield` from the latest scan and altitude and published
-at once (angular velocity passed through). A scan's or odometry's age is the node clock's now
-minus its header stamp (sim time under ``use_sim_time``, as in the fly profiles; wall time on a
-drone), as nav2's collision_monitor does: a lockstep sim waiting for a slow policy stops its
-clock, so its last scan does not go stale. Its own watchdog (a wall-clock timer) publishes a
-zero Twist every ``period`` while the scan (or the odometry) is older than ``scan_timeout``,
-with a throttled warning. Parameters: the :class:`~orbit_policy.shield.ShieldConfig` fields
-(same defaults; ``enabled: false`` passes commands through) and the topic names. Statistics
-on ``/shield/stats`` for each command: ``active_steps``, ``steps``, ``speed_removed`` (sum,
-m/s), ``removed`` (this command's, m/s), ``reason``, ``bad_msgs``, ``stale_zeros``. Malformed
-messages (wrong beam count, NaN, bad frame...) are logged (throttled) and dropped. Each scan is
-remembered with the odometry pose (:class:`orbit_policy.shield.ReturnMemory`, time = the scan's
-stamp), so that returns which dropped below the LiDAR plane still count.
+at once (angular velocity passed through). A scan's or odometry's age is the longer of its
+stamp age (the node clock's now minus its header stamp: sim time under ``use_sim_time``, as in
+the fly profiles; wall time on a drone) and its receipt age (steady clock since it arrived,
+:class:`orbit_policy.shield.Received`): a source that dies, a sim clock that stops (before the
+first ``/clock``, a stalled sim) or one that runs ahead all make it stale. A lockstep sim,
+whose clock stops while it waits for a slow policy, must re-publish the waiting step (its
+``lockstep_resend``) more often than ``scan_timeout``. A scan or odometry stamped more than
+``future_tolerance`` ahead of the node clock is dropped as malformed (and counted in
+``future_stamps``). The node's watchdog (a steady timer) publishes a zero Twist every
+``period`` while the scan (or the odometry) is older than ``scan_timeout``, with a throttled
+warning. Parameters: the :class:`~orbit_policy.shield.ShieldConfig` fields (same defaults;
+``enabled: false`` passes commands through) and the topic names. Statistics on
+``shield/stats`` (relative: each namespaced graph has its own) for each command:
+``active_steps``, ``steps``, ``speed_removed`` (sum, m/s), ``removed`` (this command's, m/s),
+``reason``, ``bad_msgs``, ``stale_zeros``, ``future_stamps``. Malformed messages (wrong beam
+count, NaN, bad frame, a future stamp...) are logged (throttled, text clipped) and dropped.
+Each scan is remembered with the odometry of the same stamp
+(:class:`orbit_policy.shield.ShieldInputs`, :class:`orbit_policy.shield.ReturnMemory`), so
+that returns which dropped below the LiDAR plane still count.
 
 Start-up: the node advertises ``/cmd_vel`` only once each of its inputs (policy command, scan,
 odometry) has a publisher. A sim that waits for a /cmd_vel publisher before its step 0 (the
@@ -28,7 +35,6 @@ Onboard: imports rclpy, the message packages, orbit_msgs_py, orbit_policy.shield
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
 import numpy as np
@@ -40,6 +46,7 @@ from sensor_msgs.msg import LaserScan
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import TOPICS
 from orbit_msgs_py.runtime import (
+    WARN_THROTTLE_S,
     NodeStartError,
     OrbitNode,
     publish_final_zero,
@@ -47,12 +54,9 @@ from orbit_msgs_py.runtime import (
     stats_message,
 )
 from orbit_msgs_py.validate import MessageError
-from orbit_policy.shield import Shield, ShieldConfig
+from orbit_policy.shield import Shield, ShieldConfig, ShieldInputs
 
-STATS_TOPIC = "/shield/stats"
-WARN_THROTTLE_S = 2.0
-TEXT_LIMIT = 200
-"""Longest part of a rejected message's error text that is logged."""
+STATS_TOPIC = "shield/stats"
 
 
 class ShieldNode(OrbitNode):
@@ -68,15 +72,10 @@ class ShieldNode(OrbitNode):
         except ValueError as exc:
             raise NodeStartError(str(exc)) from None
         self.cfg = self.shield.cfg
-        self.scan: codecs.ScanData | None = None
-        self.angles = np.zeros(0)
-        self.scan_ns: int | None = None
-        self.altitude: float | None = None
-        self.pose: tuple[float, float, float] | None = None
-        self.odom_ns: int | None = None
-        self.steps = self.active = self.bad_msgs = self.stale_zeros = 0
+        self.received = ShieldInputs(self.shield)
+        self.steps = self.active = self.stale_zeros = 0
         self.removed = 0.0
-        self.last_zero_t = 0.0
+        self.last_zero_t = -np.inf
         self.inputs = [self.contract_subscription("scan", self.on_scan),
                        self.contract_subscription("odom", self.on_odom),
                        self.contract_subscription("policy_cmd_vel", self.on_command)]
@@ -94,38 +93,26 @@ class ShieldNode(OrbitNode):
             self.get_logger().info(f"inputs connected: publishing {self.cmd_topic}")
         return self.cmd_pub
 
-    def age(self, stamp_ns: int | None) -> float:
-        """Seconds since ``stamp_ns`` on the node's clock (inf for None)."""
-        return math.inf if stamp_ns is None else (self.get_clock().now().nanoseconds
-                                                  - stamp_ns) * 1e-9
-
-    def reject(self, what: str, exc: Exception) -> None:
-        self.bad_msgs += 1
-        self.get_logger().warn(f"dropped a malformed {what} message: {str(exc)[:TEXT_LIMIT]}",
-                               throttle_duration_sec=WARN_THROTTLE_S)
+    def clocks(self) -> tuple[int, float]:
+        """The node clock's now (ns) and the steady clock's (s)."""
+        return self.get_clock().now().nanoseconds, time.monotonic()
 
     def on_scan(self, msg: LaserScan) -> None:
         try:
             scan = codecs.decode_scan(msg, self.cfg.beams)
-        except MessageError as exc:
+            self.received.add_scan(scan.ranges, scan.angle_min, scan.angle_increment,
+                                scan.range_max, codecs.stamp_ns(msg), *self.clocks())
+        except (MessageError, ValueError) as exc:
             self.reject("scan", exc)
-            return
-        if self.scan is None or (scan.angle_min, scan.angle_increment) != (
-                self.scan.angle_min, self.scan.angle_increment):
-            self.angles = scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges))
-        self.scan, self.scan_ns = scan, codecs.stamp_ns(msg)
-        if self.pose is not None and self.age(self.odom_ns) <= self.cfg.scan_timeout:
-            self.shield.remember(self.scan_ns * 1e-9, scan.ranges, self.angles, scan.range_max,
-                                 self.pose, self.altitude)
 
     def on_odom(self, msg: Odometry) -> None:
         try:
             odom = codecs.decode_odom(msg)
-        except MessageError as exc:
+            x, y, z = (float(v) for v in odom.position)
+            self.received.add_odom((x, y, float(odom.yaw)), z, codecs.stamp_ns(msg),
+                                   *self.clocks())
+        except (MessageError, ValueError) as exc:
             self.reject("odom", exc)
-            return
-        x, y, z = (float(v) for v in odom.position)
-        self.altitude, self.pose, self.odom_ns = z, (x, y, float(odom.yaw)), codecs.stamp_ns(msg)
 
     def on_command(self, msg: Twist) -> None:
         """Limit one policy command and publish it."""
@@ -137,12 +124,7 @@ class ShieldNode(OrbitNode):
         pub = self.output()
         if pub is None:
             return
-        fresh = self.age(self.odom_ns) <= self.cfg.scan_timeout
-        scan = self.scan
-        result = self.shield.limit(
-            command, None if scan is None else scan.ranges, self.angles,
-            self.altitude if fresh else None, None if scan is None else self.age(self.scan_ns),
-            np.inf if scan is None else scan.range_max, self.pose if fresh else None)
+        result = self.received.limit(command, *self.clocks())
         pub.publish(codecs.encode_twist(result.velocity, yaw_rate))
         self.steps += 1
         self.active += int(result.changed)
@@ -150,16 +132,16 @@ class ShieldNode(OrbitNode):
         self.stats_pub.publish(stats_message("orbit/shield", self.get_clock().now().nanoseconds, {
             "steps": self.steps, "active_steps": self.active, "speed_removed": self.removed,
             "removed": result.removed, "reason": result.reason, "bad_msgs": self.bad_msgs,
-            "stale_zeros": self.stale_zeros}))
+            "stale_zeros": self.stale_zeros, "future_stamps": self.received.future_stamps}))
 
     def on_watchdog(self) -> None:
         """Hover while the scan (or the altitude) is stale, once a scan has been seen."""
         pub = self.output()
-        if pub is None or not self.cfg.enabled or self.scan_ns is None:
+        if pub is None or not self.cfg.enabled:
             return
-        now = time.perf_counter()
-        age = max(self.age(self.scan_ns), self.age(self.odom_ns))
-        if age <= self.cfg.scan_timeout or now - self.last_zero_t < self.cfg.period:
+        now_ns, now = self.clocks()
+        age = self.received.age(now_ns, now)
+        if age is None or age <= self.cfg.scan_timeout or now - self.last_zero_t < self.cfg.period:
             return
         pub.publish(Twist())
         self.last_zero_t = now

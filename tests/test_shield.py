@@ -15,7 +15,7 @@ from orbit_cli.launch import load_profile, publishes_command, set_start_barrier
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import TOPICS
 from orbit_msgs_py.runtime import STATS_QOS, stats_values
-from orbit_policy.shield import Shield, ShieldConfig
+from orbit_policy.shield import Received, Shield, ShieldConfig, ShieldInputs
 
 ANGLES = 2 * math.pi * np.arange(360) / 360
 RANGE_MAX = 10.0
@@ -167,6 +167,69 @@ def test_remembered_returns_follow_the_odometry_and_expire() -> None:
                             pose).changed
 
 
+S = 1_000_000_000
+"""One second in ns."""
+
+
+def inputs(cfg: ShieldConfig = CFG) -> ShieldInputs:
+    return ShieldInputs(Shield(cfg))
+
+
+def test_an_inputs_age_is_the_longer_of_its_stamp_age_and_its_receipt_age() -> None:
+    rx = Received(stamp_ns=10 * S, receipt_s=100.0)
+    assert rx.age(10 * S + S // 2, 100.1) == pytest.approx(0.5)  # the stamp is older
+    assert rx.age(10 * S, 101.5) == pytest.approx(1.5)  # the node clock stopped
+    assert rx.age(0, 100.2) == pytest.approx(0.2)  # the node clock reads 0 (no /clock yet)
+
+
+def test_a_stopped_clock_makes_the_scan_stale_by_its_arrival() -> None:
+    """A sim stops at t = 10 s (its clock with it): by stamp the last scan stays 0 s old; by
+    arrival it ages, so commands hover and the watchdog's age passes scan_timeout."""
+    state = inputs()
+    free = np.full(360, RANGE_MAX)
+    state.add_odom((0.0, 0.0, 0.0), 2.5, 10 * S, 10 * S, 50.0)
+    state.add_scan(free, 0.0, ANGLES[1], RANGE_MAX, 10 * S, 10 * S, 50.0)
+    assert state.limit(np.ones(3), 10 * S, 50.5).reason == "clear"
+    assert state.age(10 * S, 50.5) == pytest.approx(0.5)
+    res = state.limit(np.ones(3), 10 * S, 50.0 + CFG.scan_timeout + 0.1)
+    assert res.reason == "stale scan" and not res.velocity.any()
+    assert state.age(10 * S, 50.0 + CFG.scan_timeout + 0.1) > CFG.scan_timeout
+    state.add_scan(free, 0.0, ANGLES[1], RANGE_MAX, 10 * S, 10 * S, 51.5)  # scan alive, odom not
+    assert state.limit(np.ones(3), 10 * S, 51.5).reason == "no altitude"
+
+
+def test_a_scan_stamped_ahead_of_the_clock_is_refused_and_counted() -> None:
+    """Before the first /clock the node clock reads 0: a scan stamped 5 s is 5 s in the
+    future, which used to count as fresh (age -5 s <= scan_timeout)."""
+    state = inputs()
+    free = np.full(360, RANGE_MAX)
+    with pytest.raises(ValueError, match="ahead of the node clock"):
+        state.add_scan(free, 0.0, ANGLES[1], RANGE_MAX, 5 * S, 0, 0.0)
+    with pytest.raises(ValueError, match="ahead of the node clock"):
+        state.add_odom((0.0, 0.0, 0.0), 2.5, 5 * S, 0, 0.0)
+    assert state.future_stamps == 2 and state.scan is None and state.age(0, 0.0) is None
+    assert state.limit(np.ones(3), 0, 0.0).reason == "no scan"
+    ahead = int(CFG.future_tolerance * S)  # within the tolerance: taken
+    state.add_scan(free, 0.0, ANGLES[1], RANGE_MAX, 5 * S + ahead, 5 * S, 0.0)
+    assert state.scan is not None and state.future_stamps == 2
+
+
+def test_a_scan_is_remembered_with_the_odometry_of_its_own_stamp() -> None:
+    """Step 1's scan (a post 1.5 m ahead) arrives before step 1's odometry (the UAV moved from
+    x = 0 to x = 2): it is remembered at x = 2 + 1.5, not at the step-0 pose (1.5), and the
+    memory lookup waits for that pose."""
+    state = inputs()
+    state.add_odom((0.0, 0.0, 0.0), 2.5, 0, 0, 0.0)
+    state.add_scan(post(1.5, 0.0), 0.0, ANGLES[1], RANGE_MAX, 1 * S, 1 * S, 0.4)
+    assert len(state.shield.memory.t) == 0 and state.scan_pose is None
+    state.add_odom((2.0, 0.0, 0.0), 2.5, 1 * S, 1 * S, 0.4)
+    np.testing.assert_allclose(state.shield.memory.xy, [[3.5, 0.0]], atol=1e-9)
+    assert state.shield.memory.t.tolist() == [1.0] and state.scan_pose == (2.0, 0.0, 0.0)
+    state.add_scan(post(1.5, 0.0), 0.0, ANGLES[1], RANGE_MAX, 1 * S, 1 * S, 0.8)  # re-sent
+    assert state.scan_pose == (2.0, 0.0, 0.0) and len(state.shield.memory.t) == 1
+    assert state.scan.receipt_s == 0.8  # a re-sent step is a sign of life
+
+
 def test_the_fly_profiles_put_the_shield_between_policy_and_sim() -> None:
     for name in ("fly", "fly-compare"):
         profile = load_profile(name)
@@ -181,7 +244,7 @@ def test_the_fly_profiles_put_the_shield_between_policy_and_sim() -> None:
 
 def start_shield_node(procs, ros, scan_timeout: float):
     """A shield node process, the test's publishers of its inputs (by role) and what it
-    publishes on /cmd_vel and /shield/stats."""
+    publishes on /cmd_vel and shield/stats (in the root namespace)."""
     node = procs.node("orbit_policy.shield_node", "-p", f"scan_timeout:={scan_timeout}")
     pubs = {role: ros.node.create_publisher(TOPICS[role].msg_type, TOPICS[role].name,
                                             TOPICS[role].qos)
@@ -204,6 +267,9 @@ def test_the_shield_node_limits_toward_a_close_return_and_hovers_on_a_stale_scan
     ranges = wall(1.5, 0.0)
     bad = codecs.encode_scan(ranges[:100], now_ns(ros), RANGE_MAX, angle_min=0.0)  # 100 beams
     pubs["scan"].publish(bad)
+    future = codecs.encode_scan(np.full(360, RANGE_MAX), now_ns(ros) + 10 * S, RANGE_MAX,
+                                angle_min=0.0)  # no wall: it must not be the scan taken
+    pubs["scan"].publish(future)
     pubs["scan"].publish(codecs.encode_scan(ranges, now_ns(ros), RANGE_MAX, angle_min=0.0))
     pubs["odom"].publish(codecs.encode_odom(np.array([0.0, 0.0, 2.5]), 0.0, np.zeros(3),
                                             now_ns(ros)))
@@ -214,7 +280,8 @@ def test_the_shield_node_limits_toward_a_close_return_and_hovers_on_a_stale_scan
     assert codecs.decode_twist(out[0]) == pytest.approx(want, abs=1e-4)
     ros.spin_until(lambda: len(stats) >= 1, 2.0)
     values = stats_values(stats[-1])
-    assert values["bad_msgs"] == "1" and values["active_steps"] == "1", values
+    assert values["bad_msgs"] == "2" and values["future_stamps"] == "1", values
+    assert values["active_steps"] == "1", values
     ros.spin_for(2 * timeout)  # no scan since: the watchdog hovers
     assert len(out) >= 2 and all(codecs.decode_twist(m).tolist() == [0, 0, 0] for m in out[1:])
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
@@ -228,11 +295,14 @@ def test_the_shield_is_transparent_in_the_graph_from_the_first_step(procs, ros) 
     inputs are connected, so the sim's start barrier waits for the whole command path. (Before,
     step 0 went out while the policy's commands still reached nobody, and it was never flown.)
     The answer to step 2 comes 1.5 s late, beyond scan_timeout: the lockstep sim's clock waits
-    with it, so the shield's scan is not stale and no watchdog zero is flown instead."""
-    steps, slow_step, delay = 6, 2, 1.5
-    assert delay > CFG.scan_timeout
+    with it (by stamp the scan stays fresh), and it re-publishes the waiting step every
+    ``resend`` s, more often than scan_timeout (so by arrival it stays fresh too): no
+    watchdog zero is flown instead."""
+    steps, slow_step, delay, resend = 6, 2, 1.5, 0.4
+    assert delay > CFG.scan_timeout > resend
     sim = procs.node("orbit_sim.node", "-p", "mode:=lockstep", "-p", "start:=0,0",
-                     "-p", f"max_steps:={steps}", "-p", "wait_for_subscribers:=1")
+                     "-p", f"max_steps:={steps}", "-p", "wait_for_subscribers:=1",
+                     "-p", f"lockstep_resend:={resend}")
     shield = procs.node("orbit_policy.shield_node", "-p", "use_sim_time:=true")
     step_ns = codecs.sec_to_ns(0.4)
     sent: dict[int, list[float]] = {}
@@ -276,7 +346,7 @@ def test_the_shield_is_transparent_in_the_graph_from_the_first_step(procs, ros) 
     done = ros.spin_until(finished, 60.0)
     assert not unanswered, f"steps published before the command path existed: {unanswered}"
     assert done, procs.output(sim)
-    flown = [i for i in infos if i["step"] >= 1]
+    flown = list({i["ns"]: i for i in infos if i["step"] >= 1}.values())  # once per re-send
     assert len(flown) == steps
     for i in flown:
         want = sent[i["ns"] - step_ns]
