@@ -299,3 +299,24 @@ def test_the_sim_refuses_a_frame_prefix_its_consumers_would_not_take(procs) -> N
     proc = procs.node("orbit_sim.node", "-p", "frame_prefix:=drone1")
     code, out = procs.wait(proc, START_TIMEOUT)
     assert code == 2 and "parameter frame_prefix: 'drone1' must be '' or end in '/'" in out, out
+
+
+def test_every_nodes_stats_topic_is_relative_and_no_node_rewrites_reject() -> None:
+    """Statistics topics resolve in the node's namespace (two namespaced shields used to
+    collide on /shield/stats), and every node counts malformed messages with the base
+    class's :meth:`OrbitNode.reject` (the bridge's own copy under-counted)."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+    nodes = sorted(p for p in root.glob("orbit_*/*.py")
+                   if "OrbitNode" in p.read_text() and "runtime.py" not in p.name)
+    assert len(nodes) >= 6, nodes
+    for path in nodes:
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Assign) and any(
+                    isinstance(t, ast.Name) and t.id == "STATS_TOPIC" for t in node.targets):
+                assert not ast.literal_eval(node.value).startswith("/"), path
+            if isinstance(node, ast.ClassDef):
+                methods = {f.name for f in node.body if isinstance(f, ast.FunctionDef)}
+                assert "reject" not in methods, f"{path}: {node.name} rewrites reject()"
