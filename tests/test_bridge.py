@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -313,7 +314,7 @@ def test_bridge_node_streams_the_held_command(procs, ros, output: str, msg_type:
                           START_TIMEOUT), procs.output(node)
     for k, yaw in enumerate((0.5, 0.6)):
         odom.publish(codecs.encode_odom(np.zeros(3), yaw, np.zeros(3), k * STEP_NS))
-    ros.spin_for(0.2)
+    ros.spin_for(0.1)  # the heading is fresh for command_timeout (0.5 s) from here
     cmd.publish(codecs.encode_twist(CMD))
     assert ros.spin_until(lambda: sum(not is_zero(getattr(m, "twist", m)) for _, m in out) >= 5,
                           10.0), procs.output(node)
@@ -328,6 +329,37 @@ def test_bridge_node_streams_the_held_command(procs, ros, output: str, msg_type:
     assert ros.spin_until(lambda: is_zero(getattr(out[-1][1], "twist", out[-1][1])), 5.0)
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
+
+
+def test_bridge_node_holds_once_the_odometry_stops_while_commands_keep_coming(procs,
+                                                                            ros) -> None:
+    """/odom stops, /cmd_vel does not: within command_timeout the MAVROS stream is zero (no
+    rotation by the frozen heading, no turning at the last rate), and bridge/stats counts it
+    in ``stale``."""
+    node = procs.node("orbit_policy.bridge_node", "-p", "output:=mavros")
+    cmd = ros.node.create_publisher(Twist, TOPICS["cmd_vel"].absolute, TOPICS["cmd_vel"].qos)
+    odom = ros.node.create_publisher(Odometry, TOPICS["odom"].absolute, TOPICS["odom"].qos)
+    out = record(ros, TwistStamped, OUTPUT_TOPICS["mavros"], RELIABLE_QOS)
+    stats = record(ros, DiagnosticArray, "/bridge/stats", STATS_QOS)
+    assert ros.spin_until(lambda: cmd.get_subscription_count() > 0 and len(out) > 0
+                          and odom.get_subscription_count() > 0, START_TIMEOUT), \
+        procs.output(node)
+    for k in range(6):  # 0.1 s apart, turning at 0.1 rad per step
+        odom.publish(codecs.encode_odom(np.zeros(3), 0.1 * k, np.zeros(3), k * STEP_NS))
+        cmd.publish(codecs.encode_twist(CMD))
+        ros.spin_for(0.1)
+    odom_end = time.monotonic()
+    for _ in range(10):  # commands only
+        cmd.publish(codecs.encode_twist(CMD))
+        ros.spin_for(0.1)
+    turning = [m for t, m in out if t < odom_end and not is_zero(m.twist)]
+    assert turning and turning[-1].twist.angular.z == pytest.approx(0.1 / (STEP_NS * 1e-9))
+    late = [m for t, m in out if t > odom_end + 0.5]
+    assert late and all(is_zero(m.twist) for m in late)
+    assert ros.spin_until(lambda: stats and int(stats_values(stats[-1][1])["stale"]) > 0, 3.0)
+    code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
+    assert code == 0, log
+    assert "no odometry for command_timeout" in log
 
 
 def test_orbit_bench_failsafe_is_registered() -> None:
