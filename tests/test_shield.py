@@ -267,10 +267,10 @@ def test_the_shield_node_limits_toward_a_close_return_and_hovers_on_a_stale_scan
     ranges = wall(1.5, 0.0)
     bad = codecs.encode_scan(ranges[:100], now_ns(ros), RANGE_MAX, angle_min=0.0)  # 100 beams
     pubs["scan"].publish(bad)
-    future = codecs.encode_scan(np.full(360, RANGE_MAX), now_ns(ros) + 10 * S, RANGE_MAX,
-                                angle_min=0.0)  # no wall: it must not be the scan taken
-    pubs["scan"].publish(future)
     pubs["scan"].publish(codecs.encode_scan(ranges, now_ns(ros), RANGE_MAX, angle_min=0.0))
+    future = codecs.encode_scan(np.full(360, RANGE_MAX), now_ns(ros) + 10 * S, RANGE_MAX,
+                                angle_min=0.0)  # the latest, but 10 s ahead: not taken
+    pubs["scan"].publish(future)
     pubs["odom"].publish(codecs.encode_odom(np.array([0.0, 0.0, 2.5]), 0.0, np.zeros(3),
                                             now_ns(ros)))
     ros.spin_for(0.2)
