@@ -6,8 +6,8 @@ limited by :class:`orbit_policy.shield.Shield` from the latest scan and altitude
 at once (angular velocity passed through). A scan's or odometry's age is the longer of its
 stamp age (the node clock's now minus its header stamp: sim time under ``use_sim_time``, as in
 the fly profiles; wall time on a drone) and its receipt age (steady clock since it arrived,
-:class:`orbit_policy.shield.Received`): a source that dies, a sim clock that stops (before the
-first ``/clock``, a stalled sim) or one that runs ahead all make it stale. A lockstep sim,
+:class:`orbit_policy.shield.Received`): a source that dies makes it stale whatever the clocks
+do, also when the node clock stops (before the first ``/clock``, a stalled sim). A lockstep sim,
 whose clock stops while it waits for a slow policy, must re-publish the waiting step (its
 ``lockstep_resend``) more often than ``scan_timeout``. A scan or odometry stamped more than
 ``future_tolerance`` ahead of the node clock is dropped as malformed (and counted in
