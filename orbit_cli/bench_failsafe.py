@@ -34,10 +34,9 @@ from orbit_cli.bench_graph import random_checkpoint
 from orbit_cli.launch import (
     Graph,
     apply_overrides,
+    complete_params,
     load_profile,
     reserve_domain_id,
-    set_start_barrier,
-    set_step_period,
 )
 from orbit_policy.bridge import OUTPUT_TOPICS, BridgeConfig
 
@@ -142,8 +141,7 @@ def bench_failsafe(scene: str = "paper", trials: int = 5) -> dict[str, Any]:
         ckpt = random_checkpoint(Path(tmp) / "random.safetensors")
         profile = load_profile("fly-mavros")
         apply_overrides(profile, [f"sim.scene={scene}", f"policy.checkpoint={ckpt}"])
-        set_start_barrier(profile)
-        set_step_period(profile)
+        complete_params(profile)
         bridge = profile.node("bridge").params
         obs = Observer(domain, OUTPUT_TOPICS["mavros"])
         graph = Graph(profile, domain)

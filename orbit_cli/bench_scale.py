@@ -17,11 +17,10 @@ from orbit_cli.launch import (
     SIM_MODULE,
     Graph,
     apply_overrides,
+    complete_params,
     load_profile,
     replicate_graphs,
     reserve_domain_id,
-    set_start_barrier,
-    set_step_period,
 )
 from orbit_policy.checkpoint import load_training_state
 from orbit_trainer.bench import bench_updates
@@ -96,8 +95,7 @@ def graph_rate(graphs: int, steps: int, scene: str = "paper") -> dict[str, Any]:
                                                                       "trainer")]
                         + [f"trainer.out={work / 'run'}", "trainer.learning_starts=64"],
                         steps=steps)
-        set_start_barrier(profile)
-        set_step_period(profile)
+        complete_params(profile)
         replicate_graphs(profile, graphs)
         sims = [spec.name for spec in profile.nodes if spec.module == SIM_MODULE]
         for name in sims:

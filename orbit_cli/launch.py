@@ -83,6 +83,7 @@ COMMAND_PUBLISHERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.s
 CMD_VEL_TOPICS = ("/cmd_vel", "cmd_vel")
 TEACHER_MODULE = "orbit_mpc.node"
 TRAINER_MODULE = "orbit_trainer.node"
+SHIELD_MODULE = "orbit_policy.shield_node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
 PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period"}
 """The step-period parameter of the nodes that do not load the scene."""
@@ -235,6 +236,32 @@ def set_step_period(profile: Profile) -> None:
     for spec in profile.nodes:
         if spec.module in PERIOD_PARAMS:
             spec.params.setdefault(PERIOD_PARAMS[spec.module], dt)
+
+
+def set_lockstep_resend(profile: Profile) -> None:
+    """Behind a LiDAR shield, make a lockstep sim re-publish an unanswered step within half
+    the shield's ``scan_timeout`` (unless the profile or an override sets
+    ``lockstep_resend``): the shield ages its scan by arrival as well as by stamp, and the
+    sim's clock stands still while it waits, so a slower re-send would have the shield's
+    hover flown through a slow answer."""
+    from orbit_policy.shield import ShieldConfig
+
+    shields = [spec for spec in profile.nodes if spec.module == SHIELD_MODULE]
+    if not shields:
+        return
+    timeout = min(float(spec.params.get("scan_timeout", ShieldConfig.scan_timeout))
+                  for spec in shields)
+    for spec in profile.nodes:
+        if spec.module == SIM_MODULE and spec.params.get("mode") == "lockstep":
+            spec.params.setdefault("lockstep_resend", timeout / 2)
+
+
+def complete_params(profile: Profile) -> None:
+    """The parameters the launcher derives from the whole profile, after the overrides: the
+    start-up barrier, the step period and the lockstep re-send."""
+    set_start_barrier(profile)
+    set_step_period(profile)
+    set_lockstep_resend(profile)
 
 
 def replicate_graphs(profile: Profile, graphs: int) -> None:
@@ -576,8 +603,7 @@ def run(args: argparse.Namespace) -> int:
         if args.record:
             add_recorder(profile, args.record)
         apply_overrides(profile, args.set, args.steps, args.summary)
-        set_start_barrier(profile)
-        set_step_period(profile)
+        complete_params(profile)
         check_modules(profile)
         if args.split and not any(n.module == POLICY_MODULE for n in profile.nodes):
             raise LaunchError(f"--split: profile {profile.name!r} has no {POLICY_MODULE} node")

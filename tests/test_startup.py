@@ -12,7 +12,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 
-from orbit_cli.launch import add_recorder, apply_overrides, load_profile, set_start_barrier
+from orbit_cli.launch import (
+    add_recorder,
+    apply_overrides,
+    complete_params,
+    load_profile,
+    set_start_barrier,
+)
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import TOPICS
 
@@ -55,6 +61,21 @@ def test_launcher_counts_the_profiles_image_subscribers(profile: str, record: bo
     apply_overrides(spec, sets)
     set_start_barrier(spec)
     assert spec.node("sim").params["wait_for_subscribers"] == expected
+
+
+@pytest.mark.parametrize(("profile", "sets", "expected"), [
+    ("fly", ["sim.mode=lockstep"], 0.5),  # half the shield's default scan_timeout of 1 s
+    ("fly", ["sim.mode=lockstep", "shield.scan_timeout=0.6"], 0.3),
+    ("fly", ["sim.mode=lockstep", "sim.lockstep_resend=1.5"], 1.5),  # an override stands
+    ("fly", [], None),  # realtime: nothing to re-send
+    ("train", [], None),  # lockstep without a shield: the sim's own default
+])
+def test_a_lockstep_sim_behind_a_shield_resends_within_its_scan_timeout(
+        profile: str, sets: list[str], expected: float | None) -> None:
+    spec = load_profile(profile)
+    apply_overrides(spec, sets)
+    complete_params(spec)
+    assert spec.node("sim").params.get("lockstep_resend") == expected
 
 
 @pytest.mark.parametrize(("profile", "sets", "expected"), [
