@@ -492,6 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_shot_arguments(t)
     t.add_argument("--shot", help="shot type of the training episodes (orbit_sim.shots), or "
                                   "mix: each episode draws one, with its example command")
+    t.add_argument("--teacher-margin", type=float,
+                   help="extra clearance (m) the training teacher keeps from the obstacles")
     t.add_argument("--episodes", type=int)
     t.add_argument("--seed", type=int)
     t.add_argument("--out", help="run directory (resumed if present)")

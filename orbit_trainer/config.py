@@ -227,6 +227,10 @@ class TrainConfig:
     shot: str | None = None
     """Override of the scene's shot type (:mod:`orbit_sim.shots`), or ``mix``: each episode
     flies a registered type drawn uniformly, with its example command."""
+    teacher_margin: float = 0.0
+    """Extra clearance (m) the training teacher keeps from every obstacle sphere
+    (``MPCConfig.sphere_margin``), so that a student's imitation error around its labels
+    still clears the boxes; the env, the rewards and the evaluation are unchanged."""
 
     def __post_init__(self) -> None:
         if self.scenes not in SCENE_MODES:
@@ -240,6 +244,8 @@ class TrainConfig:
         if self.scenes != "random" and self.generator != GeneratorConfig():
             raise ValueError("generator settings shape the generated scenes: they need "
                              "scenes='random'")
+        if not self.teacher_margin >= 0:
+            raise ValueError(f"teacher_margin must be >= 0 m, got {self.teacher_margin}")
         integer("episodes", self.episodes, 0)  # 0: only what --from-bag pre-fills
         for name in ("eval_every", "checkpoint_every", "torch_threads"):
             integer(name, getattr(self, name), 1)

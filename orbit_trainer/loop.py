@@ -230,12 +230,14 @@ def collection_env(cfg: TrainConfig, scene: SceneConfig, shots: ShotDeclaration 
                    ) -> tuple[OrbitEnv, MPCTeacher]:
     """The training env of a run (``scene`` fixed, or a generated scene per episode; its
     ``shot_type`` over ``shots``, None: every registered type) and its MPC teacher."""
+    margin = {"sphere_margin": cfg.teacher_margin}
     if cfg.scenes == "random":
         gen = cfg.generator
         return (OrbitEnv(scene, scene_sampler=SceneSampler(gen), shots=shots),
-                MPCTeacher.for_scene(scene, n_spheres=gen.max_boxes + 1))
+                MPCTeacher.for_scene(scene, n_spheres=gen.max_boxes + 1, **margin))
     sampler = ShotMix(scene) if cfg.shot == "mix" else None
-    return OrbitEnv(scene, scene_sampler=sampler, shots=shots), MPCTeacher.for_scene(scene)
+    return (OrbitEnv(scene, scene_sampler=sampler, shots=shots),
+            MPCTeacher.for_scene(scene, **margin))
 
 
 class Step(NamedTuple):

@@ -590,3 +590,25 @@ def test_a_policy_box_other_than_the_scenes_velocity_limit_is_a_config_error(tmp
         Trainer(cfg, ddpg, PolicyConfig())
     trainer = Trainer(cfg, ddpg, PolicyConfig(action_high=(6.0, 6.0, 1.5)))
     assert trainer.eval_env.action_space.high.tolist() == [6.0, 6.0, 1.5]
+
+
+def test_the_training_teacher_keeps_the_teacher_margin_from_the_boxes(tmp_path):
+    """--teacher-margin reaches the training teacher's MPC (and only the teacher: the env is
+    the scene's): on a long approach with a box on the line in, the teacher with 0.5 m more
+    margin passes the box farther away."""
+    from orbit_sim.rollout import run_episode
+    from orbit_sim.scene import load_scene
+    from orbit_trainer.loop import collection_env
+
+    scene = str(Path(__file__).resolve().parents[1] / "orbit_sim/scenes/suite/approach.toml")
+    clearance = {}
+    for margin in (0.0, 0.5):
+        cfg = TrainConfig(scene=scene, out=str(tmp_path), teacher_margin=margin)
+        env, teacher = collection_env(cfg, load_scene(scene))
+        assert teacher.cfg.sphere_margin == margin and env.scene.sphere_margin == 0.2
+        result = run_episode(env, teacher, (-6.4446, 4.0146))
+        clearance[margin] = result.metrics["min_clearance_m"]
+        env.close()
+    assert clearance[0.5] > clearance[0.0] + 0.2, clearance
+    with pytest.raises(ValueError, match="teacher_margin must be >= 0"):
+        TrainConfig(teacher_margin=-0.1)
