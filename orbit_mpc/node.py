@@ -3,15 +3,19 @@
 For step k it joins, by exact stamp ``t_k`` (int ns), the odometry (q; yaw = base_link yaw,
 the camera heading; a_prev = the odom twist, the world velocity executed into step k), the
 reference horizon (q_ref) and the step info (episode and step index). The bounding spheres
-come from the latched obstacles of the episode, stamped with its first step ``t_k - k * T``.
+come from the latched obstacles of the episode, stamped with its first step ``t_k - k * T``;
+the step period T is the sim's, read off the reference path (its first pose is stamped
+``t_k + T``), with a throttled warning when it differs from the teacher scene's ``dt``. A step
+that has waited ``OBSTACLE_WAIT_S`` for its episode's obstacles is warned about (throttled).
 When the scene's subject moves (``[subject.path]``), each step also joins the subject's
 pose (``ground_truth/target``) and twist (``ground_truth/target_twist``): its sphere is moved
 there and predicted at that velocity over the horizon, as in :class:`OrbitEnv`'s ground truth.
 Arrival order does not matter; a complete step is solved once, and the warm start is dropped
 at every new episode. A step published again (lockstep re-publication: the sim got no command)
 is not solved again, but its answer is re-sent on ``/teacher/cmd_vel`` (and, flying, on
-``/cmd_vel``): the first one may have been lost or gone out before a subscriber had matched,
-and consumers keep the first answer per stamp.
+``/cmd_vel``) where the first one may not have arrived (lost, or gone out before a subscriber
+had matched; :class:`~orbit_msgs_py.runtime.StepAnswer`); consumers keep the first answer per
+stamp.
 
 Inputs are checked against the MPC's config before use (see docs/hardening.md): a reference
 path of fewer than ``horizon`` poses or more obstacle spheres than ``n_spheres`` is dropped
@@ -22,19 +26,20 @@ The MPC is ``MPCTeacher.for_scene`` of parameter ``scene`` (the same teacher as 
 keep it equal to the sim's scene); every MPCConfig field is a parameter with that default.
 It publishes a_MPC in base_link as ``/teacher/cmd_vel`` (TwistStamped, stamped ``t_k``), with
 ``fly:=true`` also as ``/cmd_vel``, and per step ``/teacher/stats`` (DiagnosticArray: solve
-time, success, fallback, counters); every ``log_every`` steps it logs the solve statistics.
+time, success, fallback, counters, ``bad_msgs``); every ``log_every`` steps it logs the solve
+statistics of the last ``log_every`` (at most ``SOLVE_WINDOW``) solves.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from visualization_msgs.msg import MarkerArray
 
@@ -47,7 +52,7 @@ from orbit_msgs_py.runtime import (
     NodeStartError,
     OrbitNode,
     Settable,
-    publish_final_zero,
+    StepAnswer,
     run,
     stats_message,
 )
@@ -60,6 +65,11 @@ STATS_TOPIC = "teacher/stats"
 MAX_PENDING = 64
 """Incomplete steps kept for the join; older ones are dropped (their messages were lost)."""
 MAX_OBSTACLE_SETS = 4
+SOLVE_WINDOW = 10_000
+"""Solve times kept for the periodic log line."""
+OBSTACLE_WAIT_S = 1.0
+"""How long a complete step may wait for its episode's obstacles before a warning."""
+WARN_THROTTLE_S = 2.0
 
 
 class TeacherNode(OrbitNode):
@@ -92,8 +102,8 @@ class TeacherNode(OrbitNode):
         self.teacher = MPCTeacher(cfg, action_high=tuple(high))
         self.teacher.mpc.abandon = self.stop_requested  # a signal ends a solve at once
 
-        self.teacher_pub = self.contract_publisher("teacher_cmd_vel")
-        self.cmd_pub = self.contract_publisher("cmd_vel") if self.fly else None
+        self.teacher_answer = StepAnswer(self.contract_publisher("teacher_cmd_vel"))
+        self.cmd_answer = StepAnswer(self.contract_publisher("cmd_vel")) if self.fly else None
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
         self.contract_subscription("odom", self.on_odom)
         self.contract_subscription("reference_path", self.on_path)
@@ -108,11 +118,12 @@ class TeacherNode(OrbitNode):
         self.steps = StampJoin(("odom", "path", "info")
                                + (("target", "twist") if self.moving else ()), MAX_PENDING)
         self.spheres: OrderedDict[int, np.ndarray] = OrderedDict()
-        self.answer: TwistStamped | None = None
-        self.cmd_answer: Twist | None = None
         self.episode: int | None = None
-        self.solve_ms: list[float] = []
+        self.solve_ms: deque[float] = deque(maxlen=SOLVE_WINDOW)
+        self.since_log = 0
         self.fallbacks = 0
+        self.no_obstacles_since: float | None = None
+        """When a complete step first found no obstacles of its episode (None: solving)."""
         self.get_logger().info(f"MPC {cfg.solver}, horizon {cfg.horizon}, fly={self.fly}")
 
     # --- inputs -------------------------------------------------------------------------------
@@ -159,28 +170,26 @@ class TeacherNode(OrbitNode):
             return
         if ns == self.steps.last:
             if part == "info":
-                self.resend()
+                for answer in (self.cmd_answer, self.teacher_answer):
+                    if answer is not None:
+                        answer.resend(ns)
             return
         self.steps.add(ns, **{part: value})
         if self.steps.ready(ns):
             self.try_solve(ns)
 
-    def resend(self) -> None:
-        """Publish the answer of the last solved step again, as it went out the first time."""
-        if self.cmd_pub is not None and self.cmd_answer is not None:
-            self.cmd_pub.publish(self.cmd_answer)
-        if self.answer is not None:
-            self.teacher_pub.publish(self.answer)
-
     # --- solve --------------------------------------------------------------------------------
 
     def try_solve(self, ns: int) -> None:
         """Solve step ``ns`` if its episode's obstacles are known; publish the action."""
-        info = self.steps.peek(ns)["info"]
-        first = ns - int(info["step"]) * self.step_ns
+        pending = self.steps.peek(ns)
+        info = pending["info"]
+        first = ns - int(info["step"]) * self.step_period(ns, pending["path"])
         spheres = self.spheres.get(first)
         if spheres is None:
+            self.missing_obstacles(ns, first, info)
             return
+        self.no_obstacles_since = None
         parts = self.steps.take(ns)
         if info["episode"] != self.episode or info["step"] == 0:
             self.teacher.reset()
@@ -195,32 +204,62 @@ class TeacherNode(OrbitNode):
                          sphere_velocity=velocity)
         t0 = time.perf_counter()
         action = self.teacher.act(gt)
-        self.answer = codecs.encode_twist_stamped(action, ns, frame_id=self.base_frame)
-        self.cmd_answer = codecs.encode_twist(action)
-        self.resend()
+        if self.cmd_answer is not None:
+            self.cmd_answer.publish(ns, codecs.encode_twist(action))
+        self.teacher_answer.publish(ns, codecs.encode_twist_stamped(action, ns,
+                                                                    frame_id=self.base_frame))
         self.report(ns, 1e3 * (time.perf_counter() - t0))
+
+    def step_period(self, ns: int, path: Any) -> int:
+        """The sim's step period (ns): the reference path's first pose is stamped one step
+        after the path; the teacher scene's ``dt`` when the path says nothing usable. A
+        period unequal to that ``dt`` is warned about (throttled)."""
+        period = int(path.stamps_ns[0]) - ns if len(path.stamps_ns) else 0
+        if period <= 0:
+            return self.step_ns
+        if period != self.step_ns:
+            self.get_logger().warn(
+                f"the sim steps every {codecs.ns_to_sec(period):g} s, the teacher's scene every "
+                f"{codecs.ns_to_sec(self.step_ns):g} s: is the teacher's scene the sim's?",
+                throttle_duration_sec=WARN_THROTTLE_S)
+        return period
+
+    def missing_obstacles(self, ns: int, first: int, info: dict[str, Any]) -> None:
+        """A complete step has no obstacles of its episode: warn (throttled) once it has
+        waited ``OBSTACLE_WAIT_S`` for them."""
+        now = time.perf_counter()
+        if self.no_obstacles_since is None:
+            self.no_obstacles_since = now
+        elif now - self.no_obstacles_since > OBSTACLE_WAIT_S:
+            known = [codecs.ns_to_sec(k) for k in self.spheres]
+            self.get_logger().warn(
+                f"step {info['step']} of episode {info['episode']} (stamp "
+                f"{codecs.ns_to_sec(ns):.3f} s) has waited {now - self.no_obstacles_since:.1f} s "
+                f"for the obstacles of its episode, stamped {codecs.ns_to_sec(first):.3f} s; "
+                f"obstacles known at {known} s", throttle_duration_sec=WARN_THROTTLE_S)
 
     def report(self, ns: int, node_ms: float) -> None:
         """Per-step stats message and a periodic log line."""
         result = self.teacher.last
         self.fallbacks += int(bool(result.fallback))
         self.solve_ms.append(result.solve_ms)
+        self.since_log += 1
         stats = self.teacher.mpc.stats
         self.stats_pub.publish(stats_message("orbit/teacher", ns, {
             "solve_ms": result.solve_ms, "node_ms": node_ms, "success": result.success,
-            "fallback": result.fallback or "none", **stats}))
-        if self.log_every > 0 and len(self.solve_ms) >= self.log_every:
+            "fallback": result.fallback or "none", **stats, "bad_msgs": self.bad_msgs}))
+        if self.log_every > 0 and self.since_log >= self.log_every:
             ms = np.array(self.solve_ms)
             self.get_logger().info(
                 f"{stats['solves']} solves: last {ms.size} median {np.median(ms):.2f} ms, "
                 f"max {ms.max():.2f} ms, {self.fallbacks} fallbacks; {self.bad_msgs} bad msgs")
             self.solve_ms.clear()
-            self.fallbacks = 0
+            self.since_log = self.fallbacks = 0
 
     def on_shutdown(self) -> None:
         """A flying teacher leaves a zero command behind."""
-        if self.cmd_pub is not None:
-            publish_final_zero(self.cmd_pub)
+        if self.cmd_answer is not None:
+            self.cmd_answer.final_zero()
 
 
 def main(args: list[str] | None = None) -> int:

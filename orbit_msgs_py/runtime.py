@@ -7,7 +7,9 @@ flag. The spin loop (``spin_once`` with a short timeout, so the flag is seen wit
 :meth:`OrbitNode.on_shutdown` (command publishers send a final zero Twist and wait until it is
 acknowledged, the sim writes its summary), the node is destroyed, the executor shut down and
 ``rclpy.try_shutdown()`` called; the exit code is 0. A second signal during that shutdown
-exits at once with ``128 + signum``. A node ends the loop itself by setting ``done``. A
+exits at once with ``128 + signum``. A node ends the loop itself by setting ``done``; an
+internal error in a contract subscription's callback does so with exit code 1
+(:meth:`OrbitNode.fail`), while a malformed message is only dropped. A
 callback that blocks for long (an MPC solve) polls :meth:`OrbitNode.stop_requested` and
 gives up when it turns true, so the signal also ends a node in the middle of it.
 
@@ -21,6 +23,12 @@ Fast DDS's reliable writers announce what they sent (heartbeat) every 3 s by def
 subscriber acknowledges only when asked, so waiting for the acknowledgement of a last message
 took up to 3 s. :func:`run` points Fast DDS at ``FASTDDS_PROFILE`` (heartbeats every 100 ms)
 unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` already names a profile file of the user's.
+
+A lockstep responder (teacher, policy, trainer) answers each step through a
+:class:`StepAnswer`: the answer of the stamp it answered last is cached and, when the sim
+publishes that step again, re-sent only if the first publication may not have reached every
+reader, so a late first answer is not followed by a second one (which the sim would take
+for the next step).
 """
 
 from __future__ import annotations
@@ -56,7 +64,7 @@ from rclpy.timer import Timer
 from orbit_msgs_py.codecs import time_from_ns
 from orbit_msgs_py.contract import TOPICS
 from orbit_msgs_py.frames import frame_prefix, is_frame_prefix
-from orbit_msgs_py.validate import clip_text
+from orbit_msgs_py.validate import MessageError, clip_text
 
 SPIN_TIMEOUT_S = 0.1
 """Longest time the spin loop waits before it looks at the stop flag again."""
@@ -191,19 +199,20 @@ class OrbitNode(Node):
     def contract_subscription(self, role: str, callback: Callable[[Any], None],
                               topic: str | None = None) -> Subscription:
         """A subscription to contract topic ``role`` with its type and QoS (on ``topic`` when
-        given, else :meth:`topic`). An exception out of ``callback`` is logged (throttled,
-        clipped), counted in ``bad_msgs`` and the message dropped: no message takes a node
-        down, whatever the callback missed."""
+        given, else :meth:`topic`). A :class:`MessageError` (a decoding error) out of
+        ``callback`` drops the message (:meth:`reject`): no malformed message takes a node
+        down, whatever the callback did not catch. Any other exception is an internal error
+        (a bug, an I/O error, a scene that cannot reset) and ends the node (:meth:`fail`), so
+        it can neither hide behind ``bad_msgs`` nor leave the node in a half-updated state."""
         spec = TOPICS[role]
 
         def guarded(msg: Any) -> None:
             try:
                 callback(msg)
-            except Exception as exc:  # the last line of defence of the node, see docstring
-                self.bad_msgs += 1
-                self.get_logger().error(
-                    f"a {role} message raised {type(exc).__name__}: {clip_text(exc)}; dropped",
-                    throttle_duration_sec=WARN_THROTTLE_S)
+            except MessageError as exc:
+                self.reject(role, exc)
+            except Exception as exc:  # an internal error: end the node, see docstring
+                self.fail(f"the {role} callback", exc)
 
         return self.create_subscription(spec.msg_type, topic or self.topic(role), guarded,
                                         spec.subscription_qos)
@@ -214,6 +223,15 @@ class OrbitNode(Node):
         self.bad_msgs += 1
         self.get_logger().warn(f"dropped a malformed {what} message: {clip_text(exc)}",
                                throttle_duration_sec=WARN_THROTTLE_S)
+
+    def fail(self, where: str, exc: Exception) -> None:
+        """An internal error in ``where``: log it with its traceback (the exception's text
+        clipped) and end the node with exit code 1 through :func:`run`'s clean shutdown."""
+        trace = "".join(traceback.format_tb(exc.__traceback__))
+        self.get_logger().error(f"{where} raised {type(exc).__name__}: {clip_text(exc)}; "
+                                f"ending the node. Traceback:\n{trace}")
+        self.exit_code = 1
+        self.done = True
 
     def stats_publisher(self, default_topic: str) -> StatsPublisher:
         """The node's statistics topic (DiagnosticArray, :data:`STATS_QOS`), a parameter
@@ -288,6 +306,58 @@ def publish_final_zero(publisher: Publisher) -> bool:
     """Publish a zero Twist and wait until reliable subscribers acknowledged it."""
     publisher.publish(Twist())
     return wait_for_acks([publisher])
+
+
+class StepAnswer:
+    """A lockstep responder's answers on one publisher: the answer to a stamp is published
+    and cached (:meth:`publish`); when the sim publishes that step again (it got no command
+    within ``lockstep_resend``), :meth:`resend` publishes the cached answer again only if the
+    first publication may not have reached every reader: it went out to none, a reader
+    matched since, or a reliable reader did not acknowledge it within ``ack_timeout_s``. An
+    answer that was only late has been acknowledged by then and is not sent twice (the sim
+    would take the second copy for the next step's action)."""
+
+    def __init__(self, publisher: Publisher, ack_timeout_s: float = ACK_TIMEOUT_S) -> None:
+        self.publisher = publisher
+        self.ack_timeout_s = ack_timeout_s
+        """Longest wait for the acknowledgements of the first publication (s)."""
+        self.ns = -1
+        """The stamp answered last (-1: none yet)."""
+        self.msg: Any = None
+        """The cached answer to :attr:`ns`."""
+        self.resent = 0
+        """Answers published again."""
+        self._readers = 0
+
+    def publish(self, ns: int, msg: Any) -> None:
+        """Publish ``msg`` as the answer to stamp ``ns`` and cache it."""
+        self.publisher.publish(msg)
+        self.ns, self.msg = ns, msg
+        self._readers = self.publisher.get_subscription_count()
+
+    def resend(self, ns: int) -> bool:
+        """Step ``ns`` was published again: re-send its cached answer if ``ns`` is the stamp
+        answered last and that answer may not have reached every reader; True if re-sent."""
+        if ns != self.ns or self.msg is None or self.delivered():
+            return False
+        self.publish(ns, self.msg)
+        self.resent += 1
+        return True
+
+    def delivered(self) -> bool:
+        """Whether the last publication reached every reader matched now: there was one, none
+        matched since, and the reliable ones acknowledged it (a best-effort reader never
+        says, so it counts as not reached)."""
+        readers = self.publisher.get_subscription_count()
+        if self._readers == 0 or readers > self._readers:
+            return False
+        if self.publisher.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+            return False
+        return wait_for_acks([self.publisher], self.ack_timeout_s)
+
+    def final_zero(self) -> bool:
+        """Publish the final zero Twist (:func:`publish_final_zero`)."""
+        return publish_final_zero(self.publisher)
 
 
 def coerce_param(value: Any, default: Any) -> Any:

@@ -20,8 +20,9 @@ An image-only policy subscribes only ``/camera/image_raw`` and publishes ``/cmd_
 (Twist, base_link) for every new image, then ``/policy/stats`` (DiagnosticArray stamped like
 the image: forward-pass time ``infer_ms`` and callback-to-publish time ``node_ms``). The image
 of the stamp answered last, published again (lockstep re-publication: the sim got no
-command), gets the same command again without a second forward pass; a stamp older than the
-last one (a restarted sim) resets the recurrent state.
+command), gets the same command again without a second forward pass if the first one may not
+have arrived (:class:`~orbit_msgs_py.runtime.StepAnswer`); a stamp older than the last one (a
+restarted sim) resets the recurrent state.
 
 A policy with ``shot_lag`` also needs the onboard shot-lag estimate of each image
 (:class:`orbit_policy.shot.ShotProgress`: ``shot_omega`` times the shot clock minus the
@@ -65,7 +66,7 @@ from orbit_msgs_py.contract import STEP_INFO_SHOT, STEP_S
 from orbit_msgs_py.runtime import (
     NodeStartError,
     OrbitNode,
-    publish_final_zero,
+    StepAnswer,
     run,
     stats_message,
 )
@@ -129,6 +130,7 @@ class PolicyNode(OrbitNode):
             self.shot = ShotLagJoin(lag_omega, wait_for_step="step_info" in topics)
 
         self.cmd_pub = self.contract_publisher("cmd_vel")
+        self.answer = StepAnswer(self.cmd_pub)
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
         handlers = {"odom": self.on_odom, "step_info": self.on_info,
                     "shot_command": self.on_shot, "image": self.on_image}
@@ -137,7 +139,6 @@ class PolicyNode(OrbitNode):
         self.steady_timer(self.frame_period / 4, self.on_watchdog)
 
         self.last_ns = -1
-        self.last_cmd: Twist | None = None
         self.last_image_t: float | None = None
         self.last_zero_t = 0.0
         self.failsafe = False
@@ -215,8 +216,8 @@ class PolicyNode(OrbitNode):
             return
         ns = codecs.stamp_ns(msg)
         if ns == self.last_ns:
-            if self.last_cmd is not None and not self.failsafe:
-                self.cmd_pub.publish(self.last_cmd)
+            if not self.failsafe:
+                self.answer.resend(ns)
             return
         if self.shot is None:
             self.act(ns, obs, t0, {})
@@ -318,8 +319,7 @@ class PolicyNode(OrbitNode):
         t1 = time.perf_counter()
         action = self.controller.act(obs)
         t2 = time.perf_counter()
-        self.last_cmd = codecs.encode_twist(action)
-        self.cmd_pub.publish(self.last_cmd)
+        self.answer.publish(ns, codecs.encode_twist(action))
         t3 = time.perf_counter()
         self.stats_pub.publish(stats_message("orbit/policy", ns, {
             "infer_ms": 1e3 * (t2 - t1), "node_ms": 1e3 * (t3 - t0),
@@ -344,7 +344,7 @@ class PolicyNode(OrbitNode):
 
     def on_shutdown(self) -> None:
         """Leave a zero command behind."""
-        publish_final_zero(self.cmd_pub)
+        self.answer.final_zero()
 
 
 def main(args: list[str] | None = None) -> int:

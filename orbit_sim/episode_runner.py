@@ -18,6 +18,15 @@ Lockstep (:attr:`EpisodeConfig.lockstep`): once a step is out the runner awaits 
 awaits one is refused (None). :meth:`~EpisodeRunner.resend` hands the awaited step back once
 it has been unanswered longer than the resend period, so it goes out again. The runner is
 :attr:`~EpisodeRunner.done` after ``max_steps`` env steps or ``episodes`` episodes.
+
+Late duplicates: a step published n times may get up to n answers (a first answer that was
+late, not lost, and the responder's re-sent copy), and ``/cmd_vel`` carries no stamp. So
+after a step that went out n > 1 times was answered with command c, up to n - 1 commands
+equal to c (bit for bit) are not taken for the next step: each is held
+(:attr:`~EpisodeRunner.held`, counted in :attr:`~EpisodeRunner.duplicates`) and dropped
+when a different command arrives. One that stays alone was the next step's real answer (a
+responder does not re-send an answer the sim acknowledged): once the step has waited the
+resend period, :meth:`~EpisodeRunner.release_held` takes it.
 """
 
 from __future__ import annotations
@@ -125,6 +134,15 @@ class EpisodeRunner:
         self.reset_requested = False
         self.waiting = False
         """Lockstep: the last step awaits its action."""
+        self.publications = 0
+        """Lockstep: how often the awaited step went out (1 + its re-publications)."""
+        self.held: np.ndarray | None = None
+        """Lockstep: a command equal to the last step's answer, held as its late duplicate."""
+        self.duplicates = 0
+        """Commands held (and so far not released) as late duplicates of the previous step's
+        answer."""
+        self._answered: np.ndarray | None = None
+        self._expected_duplicates = 0
         self.done = False
         """``max_steps`` env steps or ``episodes`` episodes are reached."""
         self.metrics: EpisodeMetrics | None = None
@@ -139,6 +157,7 @@ class EpisodeRunner:
         """The first episode's step 0 (lockstep: it then awaits its action)."""
         advance = Advance(self._new_episode())
         self.waiting = self.config.lockstep
+        self.publications = 1
         return advance
 
     def request_reset(self) -> None:
@@ -147,20 +166,43 @@ class EpisodeRunner:
 
     def command(self, action: np.ndarray) -> Advance | None:
         """Lockstep: the action of the awaited step, which advances; None when no step
-        awaits one (the command is dropped)."""
+        awaits one (the command is dropped) or when the command is held as a late duplicate
+        of the previous step's answer (see the module docstring)."""
         if not self.waiting:
             return None
+        if self._expected_duplicates > 0 and np.array_equal(action, self._answered):
+            self._expected_duplicates -= 1
+            self.held = action
+            self.duplicates += 1
+            return None
+        self.held = None
         self.waiting = False
-        advance = self.advance(action)
-        self.waiting = not self.done
+        try:
+            advance = self.advance(action)
+        finally:
+            self.waiting = not self.done
+        self._answered = np.array(action, dtype=float)
+        self._expected_duplicates, self.publications = self.publications - 1, 1
         return advance
 
     def resend(self, waited_s: float, resend_s: float) -> SimStep | None:
         """The awaited step when it has gone unanswered for ``waited_s`` > ``resend_s`` > 0
-        seconds (publish it again), else None."""
-        if self.waiting and resend_s > 0 and waited_s > resend_s:
+        seconds (publish it again), else None; None too while a command is held (see
+        :meth:`release_held`)."""
+        if self.waiting and self.held is None and resend_s > 0 and waited_s > resend_s:
+            self.publications += 1
             return self.last_step
         return None
+
+    def release_held(self, waited_s: float, resend_s: float) -> Advance | None:
+        """Take the held command as the awaited step's action once the step has waited
+        ``waited_s`` > ``resend_s`` seconds with no other command: it was the real answer,
+        equal to the previous one. None while there is none or the wait is shorter."""
+        if self.held is None or not self.waiting or waited_s <= resend_s:
+            return None
+        action, self.held, self._expected_duplicates = self.held, None, 0
+        self.duplicates -= 1
+        return self.command(action)
 
     def advance(self, action: np.ndarray) -> Advance:
         """One env step with ``action`` (base_link m/s), or the next episode's step 0 after a

@@ -52,8 +52,11 @@ Modes (parameter ``mode``):
   The first step is published once /cmd_vel has a publisher and the start-up barrier is
   passed (both for ``lockstep_settle``, for discovery); if no command comes within
   ``lockstep_resend`` the same step is published again, so a responder must answer each
-  stamp once (duplicates are ignored by the orbit nodes). Under a seed the trajectory equals
-  OrbitEnv stepped in-process with the same actions.
+  stamp once and re-send that answer only if it did not arrive (the orbit nodes'
+  :class:`~orbit_msgs_py.runtime.StepAnswer`). After a step published again, a command equal
+  to its answer is held as that answer's late duplicate, not taken for the next step (see
+  :mod:`orbit_sim.episode_runner`; ``duplicate_cmds`` in the stats and the summary). Under a
+  seed the trajectory equals OrbitEnv stepped in-process with the same actions.
 
 After the terminal (terminated/truncated) step has been published, the next command (or
 tick) starts the next episode instead of stepping; so does a call of ``~/reset``
@@ -300,8 +303,11 @@ class SimNode(OrbitNode):
         awaited_ns, t0 = self.runner.last_ns, time.perf_counter()
         advance = self.runner.command(action)
         if advance is None:
-            self.get_logger().warn("a /cmd_vel arrived while no step awaits one: dropped",
-                                   throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warn(
+                "a /cmd_vel equal to the answer of the step published again: held as its late "
+                "duplicate" if self.runner.waiting else
+                "a /cmd_vel arrived while no step awaits one: dropped",
+                throttle_duration_sec=WARN_THROTTLE_S)
             return
         wait_ms = 1e3 * (t - self.pub_t)
         self.timing.append((awaited_ns, wait_ms))
@@ -327,11 +333,16 @@ class SimNode(OrbitNode):
 
     def on_watch(self) -> None:
         """Lockstep: start once a command publisher exists and the start-up barrier is passed;
-        re-publish an unanswered step."""
+        take a held command that no other followed, or re-publish an unanswered step."""
         now = time.perf_counter()
         if not self.runner.started:
             if self.ready_to_start(now):
                 self.take(self.runner.start())
+            return
+        advance = self.runner.release_held(now - self.pub_t, self.resend_s)
+        if advance is not None:
+            self.get_logger().info("the held /cmd_vel had no successor: taken as the answer")
+            self.take(advance, now)
             return
         step = self.runner.resend(now - self.pub_t, self.resend_s)
         if step is not None:
@@ -401,6 +412,7 @@ class SimNode(OrbitNode):
             "cmd_wait_ms": float(np.median(waits)) if waits else 0.0,
             "stale_steps": self.stale_steps,
             "bad_cmds": self.bad_cmds,
+            "duplicate_cmds": self.runner.duplicates,
         }))
 
     # --- steps --------------------------------------------------------------------------------
@@ -471,9 +483,11 @@ class SimNode(OrbitNode):
     # --- shutdown -----------------------------------------------------------------------------
 
     def on_shutdown(self) -> None:
-        """Let reliable subscribers (a recorder, the trainer) take the last step, then write
-        the summary of the run (a cut-short episode is included, marked so). The best-effort
-        image, scan and clock of the last step cannot be waited for."""
+        """Let the reliable subscribers (a recorder, the trainer) acknowledge every message
+        of the last step, the image and scan included (their publishers are reliable, so a
+        reliable reader of them is waited for; only the best-effort ``/clock`` and
+        best-effort readers are not), then write the summary of the run (a cut-short
+        episode is included, marked so)."""
         try:
             acked = wait_for_acks(list(self.pubs.values()))
         except Exception as exc:  # the context is already shut down: nothing to wait for
@@ -500,7 +514,8 @@ class SimNode(OrbitNode):
             "scene": self.env.scene.name, "mode": self.mode, "seed": self.seed,
             "steps": self.runner.total_steps, "episodes": self.runner.episodes, "wall_s": wall,
             "steps_per_s": self.runner.total_steps / wall if wall > 0 else 0.0,
-            "bad_cmds": self.bad_cmds, "rejected_shots": self.rejected_shots,
+            "bad_cmds": self.bad_cmds, "duplicate_cmds": self.runner.duplicates,
+            "rejected_shots": self.rejected_shots,
             "stale_steps": self.stale_steps,
             "cmd_wait_ms": percentiles(rt),
             "env_step_ms": percentiles([e for e, _ in self.step_times]),

@@ -6,7 +6,8 @@ with ``wait_for_teacher`` (default), the teacher's a_MPC_k are in: a_k = mu(o_k)
 (``DDPGAgent.act``; the OU noise restarts at every step 0) is published on ``/cmd_vel``. A
 terminal step is answered with a zero Twist, on which the lockstep sim starts the next
 episode. Each stamp is acted on once; the image of the stamp answered last, published again
-(lockstep re-publication: the sim got no command), gets the same command again.
+(lockstep re-publication: the sim got no command), gets the same command again if the first
+one may not have arrived (:class:`~orbit_msgs_py.runtime.StepAnswer`).
 
 All pieces, a_k included, go to a :class:`~orbit_trainer.assembly.TransitionAssembler`, which
 joins them by exact stamp; every complete transition goes into the ReplayBuffer and is
@@ -23,7 +24,10 @@ the image come from the step info, which records the sim's shot-lag estimate and
 ``save_buffer`` of TrainConfig. ``out`` is a run directory of ``orbit train``: config.json
 is checked and written, last.safetensors, state.pt and buffer.npz are written every
 ``checkpoint_every`` episodes and at shutdown (state.pt's env_rng is None: the sim owns the
-env), and a run resumes from them. The node neither evaluates nor has an episode budget:
+env), and a run resumes from them. The checkpoint due at an episode's end is written after
+the answer to its terminal step has gone out, so a slow write delays the next step's
+publication, not the answer the sim waits for. The node neither evaluates nor has an
+episode budget:
 the sim's ``episodes`` or ``max_steps`` end the run.
 
 With ``graphs:=K`` (K >= 1) the node learns from K graphs at once, each a sim and a teacher in
@@ -57,7 +61,6 @@ import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
-from rclpy.publisher import Publisher
 from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs
@@ -67,7 +70,7 @@ from orbit_msgs_py.runtime import (
     NodeStartError,
     OrbitNode,
     Settable,
-    publish_final_zero,
+    StepAnswer,
     run,
     stats_message,
 )
@@ -113,9 +116,8 @@ class GraphLink:
         self.assembler = TransitionAssembler(step_ns, require_mpc=require_mpc)
         self.noise = noise
         self.hidden: Hidden = None
-        self.cmd_pub: Publisher | None = None
-        self.answered_ns = -1
-        self.answered_cmd: Twist | None = None
+        self.answer: StepAnswer | None = None
+        """The ``cmd_vel`` answers to the graph's steps."""
         self.acting_episode: int | None = None
         self.waiting: tuple[int, float] | None = None
         self.held: list[Transition] = []
@@ -162,7 +164,8 @@ class TrainerNode(OrbitNode):
         self.links = self.graph_links(graphs, codecs.sec_to_ns(scene.dt))
 
         for link in self.links:
-            link.cmd_pub = self.contract_publisher("cmd_vel", self.link_topic(link, "cmd_vel"))
+            link.answer = StepAnswer(self.contract_publisher("cmd_vel",
+                                                             self.link_topic(link, "cmd_vel")))
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
         callbacks = {"step_info": self.on_info, "reward": self.on_reward,
                      "teacher_cmd_vel": self.on_teacher, "image": self.on_image}
@@ -175,6 +178,8 @@ class TrainerNode(OrbitNode):
         self.t0 = time.perf_counter()
         self.losses: dict[str, float] = {}
         self.unsaved = False
+        self.checkpoint_due = False
+        """An episode ended on a ``checkpoint_every`` boundary: checkpoint once answered."""
         self.get_logger().info(
             f"{'baseline' if self.ddpg.baseline else 'distilled'} DDPG into {self.out}: "
             f"{len(self.buffer)} transitions, episode {self.episode}, learning after "
@@ -263,20 +268,22 @@ class TrainerNode(OrbitNode):
     def take(self, link: GraphLink, msg: Any, what: str,
              decode: Callable[[Any], dict[str, Any]]) -> None:
         """Decode one piece of ``link``'s graph (malformed ones are dropped), store, learn,
-        answer its step."""
+        answer its step, then write a checkpoint that came due."""
         try:
             pieces = decode(msg)
             ns = codecs.stamp_ns(msg)
         except ValueError as exc:
             self.reject(what, exc)
             return
-        if "obs" in pieces and ns == link.answered_ns:
-            link.cmd_pub.publish(link.answered_cmd)
+        if "obs" in pieces and ns == link.answer.ns:
+            link.answer.resend(ns)
             return
         parts = link.assembler.add(ns, **pieces)
         self.learn(link, link.assembler.drain())
         if parts is not None:
             self.answer(link, parts)
+        if self.checkpoint_due:
+            self.checkpoint()
 
     def on_watch(self) -> None:
         """Warn while a step waits for the teacher's action."""
@@ -296,10 +303,10 @@ class TrainerNode(OrbitNode):
 
     def answer(self, link: GraphLink, step: StepParts) -> None:
         """Publish the command of a step once its inputs are in, once per stamp."""
-        if step.ns == link.answered_ns or step.obs is None or step.info is None:
+        if step.ns == link.answer.ns or step.obs is None or step.info is None:
             return
         if step.info.final:
-            self.publish_answer(link, step.ns, Twist())
+            link.answer.publish(step.ns, Twist())
             return
         if step.action is not None or (step.info.step > 0 and step.reward is None):
             return
@@ -319,14 +326,9 @@ class TrainerNode(OrbitNode):
                 throttle_duration_sec=WARN_THROTTLE_S)
             return
         action, link.hidden = self.agent.act_from(obs, link.hidden, link.noise)
-        self.publish_answer(link, step.ns, codecs.encode_twist(action))
+        link.answer.publish(step.ns, codecs.encode_twist(action))
         link.waiting = None
         link.assembler.add(step.ns, action=action)
-
-    def publish_answer(self, link: GraphLink, ns: int, cmd: Twist) -> None:
-        """Publish the command of step ``ns`` and keep it for a re-publication of the step."""
-        link.cmd_pub.publish(cmd)
-        link.answered_ns, link.answered_cmd = ns, cmd
 
     def learn(self, link: GraphLink, transitions: list[Transition]) -> None:
         """Store each transition (with several graphs: its whole episode, once it ends) and
@@ -357,7 +359,8 @@ class TrainerNode(OrbitNode):
                 **self.losses}))
 
     def end_episode(self, link: GraphLink, t: Transition) -> None:
-        """Count and log the episode; checkpoint every ``checkpoint_every`` episodes."""
+        """Count and log the episode; every ``checkpoint_every`` episodes a checkpoint is due
+        (written by :meth:`take` once the step is answered)."""
         self.episode += 1
         end = "terminated" if t.terminated else "truncated"
         self.get_logger().info(
@@ -366,7 +369,7 @@ class TrainerNode(OrbitNode):
             f"{self.loss_text()}")
         link.episode_return = 0.0
         if self.episode % self.train.checkpoint_every == 0:
-            self.checkpoint()
+            self.checkpoint_due = True
 
     def dropped(self) -> Counter[str]:
         """Steps the assemblers dropped, by reason, over every graph."""
@@ -390,13 +393,13 @@ class TrainerNode(OrbitNode):
                              "best_score": self.best_score,
                              "wall_s": self.wall_s0 + time.perf_counter() - self.t0,
                              "env_rng": None})
-        self.unsaved = False
+        self.unsaved = self.checkpoint_due = False
         self.get_logger().info(f"checkpoint in {self.out}: {self.progress()}")
 
     def on_shutdown(self) -> None:
         """Leave a zero command behind and checkpoint what was learnt since the last one."""
         for link in self.links:
-            publish_final_zero(link.cmd_pub)
+            link.answer.final_zero()
         if self.unsaved:
             self.checkpoint()
 

@@ -41,6 +41,12 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     # that the tests' SIGKILLed processes leave behind; they are the suspected cause of one
     # full run in which the teacher never heard the sim (domain 72's stale ports were there).
     monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    # The test's own participants get the Fast DDS defaults run() gives every node (heartbeats
+    # every 100 ms), so a test-side reliable writer is acknowledged as fast as a node's.
+    from orbit_msgs_py.runtime import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV
+
+    if FASTDDS_PROFILE_ENV not in os.environ:
+        monkeypatch.setenv(FASTDDS_PROFILE_ENV, str(FASTDDS_PROFILE))
     with lock:
         yield domain
 

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +100,24 @@ def observed_start(ros, profile: str) -> list[str]:
     set_start_barrier(spec)
     count = spec.node("sim").params["wait_for_subscribers"] + 1
     return ["--set", f"sim.wait_for_subscribers={count}"]
+
+
+def republish_with_a_new_reader(ros, publish: Callable[[], None], cmds: list,
+                                output: Callable[[], str], msg_type: type = Twist,
+                                topic: str = "/cmd_vel") -> list:
+    """Publish a step (``publish()``) and wait for its answer on ``cmds``; subscribe a second
+    reader and publish the step again (the answer is re-sent: the new reader has not got it),
+    then once more (every reader acknowledged it: nothing is sent). The new reader's list.
+    ``output()``: the responder's output, for a failure message."""
+    publish()
+    assert ros.spin_until(lambda: len(cmds) >= 1, 15.0), output()
+    late = record(ros, msg_type, topic, TOPICS["cmd_vel"].qos)
+    ros.spin_for(1.0)  # the node's writer matches the new reader
+    publish()
+    assert ros.spin_until(lambda: len(late) >= 1, 15.0), output()
+    publish()
+    ros.spin_for(1.0)
+    return late
 
 
 def image(ns: int, rng: np.random.Generator) -> Image:
@@ -599,8 +618,8 @@ def test_sigterm_shutdown_of_a_flying_teacher_sends_a_final_zero(procs, ros) -> 
 
 
 def test_teacher_resends_its_answer_to_a_step_published_again(procs, ros) -> None:
-    """A lockstep re-publication gets the first answer again, without a second solve: the
-    first one may have gone out before the consumer's subscription had matched."""
+    """A lockstep re-publication gets the first answer again, without a second solve, where
+    it may not have arrived: a reader that matched after it went out."""
     gt = OrbitEnv("paper").reset(seed=0)[1]["ground_truth"]
     step = [("obstacles", codecs.encode_obstacles(np.zeros((0, 7)), gt.spheres, 0)),
             ("odom", codecs.encode_odom(gt.q, gt.yaw, gt.a_prev, 0)),
@@ -615,14 +634,17 @@ def test_teacher_resends_its_answer_to_a_step_published_again(procs, ros) -> Non
                           and ros.node.count_publishers("/teacher/stats") > 0,
                           START_TIMEOUT), procs.output(teacher)
     ros.spin_for(1.0)
-    for n in range(2):
+
+    def publish() -> None:
         for role, msg in step:
             pubs[role].publish(msg)
-        assert ros.spin_until(lambda n=n: len(answers) > n, 15.0), procs.output(teacher)
-    ros.spin_for(0.5)
-    assert [codecs.stamp_ns(m) for _, m in answers] == [0, 0]
-    np.testing.assert_array_equal(codecs.decode_twist_stamped(answers[0][1]),
-                                  codecs.decode_twist_stamped(answers[1][1]))
+
+    late = republish_with_a_new_reader(ros, publish, answers, lambda: procs.output(teacher),
+                                       TwistStamped, "/teacher/cmd_vel")
+    assert [codecs.stamp_ns(m) for _, m in answers + late] == [0, 0, 0]
+    for _, answer in (answers[1], late[0]):
+        np.testing.assert_array_equal(codecs.decode_twist_stamped(answer),
+                                      codecs.decode_twist_stamped(answers[0][1]))
     assert len(stats) == 1, "the step published again was solved again"
     teacher.send_signal(signal.SIGTERM)
     assert procs.wait(teacher, 15)[0] == 0

@@ -4,11 +4,13 @@ again, and nodes that end with their launcher. See docs/hardening.md."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import signal
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,15 @@ from orbit_msgs_py.validate import LOG_TEXT_LIMIT, MAX_PATH_POSES, MessageError,
 from orbit_sim.env import OrbitEnv
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.scene import load_scene
-from tests.test_graph import START_TIMEOUT, image, is_zero, launch, make_checkpoint, record
+from tests.test_graph import (
+    START_TIMEOUT,
+    image,
+    is_zero,
+    launch,
+    make_checkpoint,
+    record,
+    republish_with_a_new_reader,
+)
 
 # --- the shared checks of the codec layer ----------------------------------------------------
 
@@ -85,36 +95,92 @@ def test_long_step_info_values_stay_text_and_long_numbers_are_refused() -> None:
         codecs.decode_reward(reward)
 
 
-def test_an_exception_out_of_a_callback_drops_the_message_and_is_counted(
-        ros_domain: int) -> None:
+@contextlib.contextmanager
+def _in_process_node(name: str) -> Iterator[tuple[object, object]]:
+    """An OrbitNode and its executor in this process (the ros_domain fixture isolates it)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
     from orbit_msgs_py.runtime import OrbitNode
 
-    del ros_domain  # the environment it exports isolates this node
     rclpy.init()
-    node = OrbitNode("orbit_guard_test")
+    node = OrbitNode(name)
     executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _spin_until(executor, predicate, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return predicate()
+
+
+def test_a_decoding_error_out_of_a_callback_drops_the_message_and_is_counted(
+        ros_domain: int) -> None:
+    del ros_domain  # the environment it exports isolates this node
+    with _in_process_node("orbit_guard_test") as (node, executor):
         got: list[Twist] = []
 
-        def boom(msg: Twist) -> None:
+        def malformed(msg: Twist) -> None:
             got.append(msg)
-            raise KeyError("k" * 10_000)
+            raise MessageError("k" * 10_000)
 
-        node.contract_subscription("cmd_vel", boom)
+        node.contract_subscription("cmd_vel", malformed)
         pub = node.create_publisher(Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
-        executor.add_node(node)
         deadline = time.monotonic() + 10.0
         while len(got) < 3 and time.monotonic() < deadline:
             pub.publish(Twist())
             executor.spin_once(timeout_sec=0.05)
         assert len(got) >= 3 and node.bad_msgs == len(got)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        assert not node.done and node.exit_code == 0
+
+
+def test_an_internal_error_out_of_a_callback_ends_the_node_with_exit_code_1(
+        ros_domain: int) -> None:
+    """A bug or an I/O error is no malformed message: not counted in bad_msgs and dropped, but
+    the end of the node (run() then shuts it down cleanly and returns the exit code)."""
+    del ros_domain
+    with _in_process_node("orbit_guard_test") as (node, executor):
+        def bug(msg: Twist) -> None:
+            raise KeyError("k" * 10_000)
+
+        node.contract_subscription("cmd_vel", bug)
+        pub = node.create_publisher(Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
+        assert _spin_until(executor, lambda: pub.publish(Twist()) or node.done)
+        assert (node.exit_code, node.bad_msgs) == (1, 0)
+
+
+def test_an_answer_is_sent_again_only_if_it_may_not_have_arrived(ros_domain: int) -> None:
+    """StepAnswer: an answer that went out to no reader is re-sent on the step's
+    re-publication; once a reader has it (acknowledged), a re-publication re-sends nothing,
+    so a late answer is never followed by a copy."""
+    from orbit_msgs_py.runtime import StepAnswer
+
+    del ros_domain
+    with _in_process_node("orbit_answer_test") as (node, executor):
+        answer = StepAnswer(node.create_publisher(Twist, "/cmd_vel", TOPICS["cmd_vel"].qos))
+        cmd = codecs.encode_twist(np.array([0.5, 0.0, 0.1]))
+        answer.publish(7, cmd)  # no reader yet: lost
+        got: list[Twist] = []
+        node.create_subscription(Twist, "/cmd_vel", got.append, TOPICS["cmd_vel"].qos)
+        assert _spin_until(executor, lambda: answer.publisher.get_subscription_count() == 1)
+        assert answer.resend(6) is False  # not the stamp answered
+        assert answer.resend(7) is True
+        assert _spin_until(executor, lambda: len(got) == 1)
+        assert answer.resend(7) is False  # acknowledged: no copy
+        executor.spin_once(timeout_sec=0.3)
+        assert len(got) == 1 and answer.resent == 1
+        np.testing.assert_array_equal(codecs.decode_twist(got[0]), [0.5, 0.0, 0.1])
+        answer.publish(8, Twist())
+        assert _spin_until(executor, lambda: len(got) == 2)
+        assert answer.resend(8) is False and answer.resend(7) is False
 
 
 # --- the MPC's inputs and solve time ---------------------------------------------------------
@@ -332,31 +398,32 @@ def test_sigint_ends_a_teacher_in_the_middle_of_a_solve_that_never_ends(procs, r
 # --- a lost command is answered again ---------------------------------------------------------
 
 
-def test_the_policy_answers_an_image_published_again_with_the_same_command(
+def test_the_policy_answers_an_image_published_again_only_where_it_did_not_arrive(
         procs, ros, tmp_path: Path) -> None:
     checkpoint = make_checkpoint(tmp_path / "random.safetensors")
     pub = ros.node.create_publisher(Image, "/camera/image_raw", TOPICS["image"].qos)
     cmds = record(ros, Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
     stats = record(ros, DiagnosticArray, "/policy/stats", TOPICS["step_info"].qos)
-    node = procs.node("orbit_policy.node", "-p", f"checkpoint:={checkpoint}")
+    node = procs.node("orbit_policy.node", "-p", f"checkpoint:={checkpoint}",
+                      "-p", "failsafe_periods:=1000.0")  # no zero command between the images
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and
                           ros.node.count_publishers("/policy/stats") > 0, START_TIMEOUT), \
         procs.output(node)
     ros.spin_for(0.5)
     msg = image(STEP_NS, np.random.default_rng(3))
-    for n in (1, 2):
-        pub.publish(msg)
-        assert ros.spin_until(lambda n=n: len(cmds) >= n, 15.0), procs.output(node)
-    ros.spin_for(0.3)
-    assert len(cmds) == 2 and len(stats) == 1, "published again: answered without inference"
-    np.testing.assert_array_equal(codecs.decode_twist(cmds[0][1]), codecs.decode_twist(cmds[1][1]))
+    late = republish_with_a_new_reader(ros, lambda: pub.publish(msg), cmds,
+                                       lambda: procs.output(node))
+    assert len(cmds) == 2 and len(late) == 1, "re-sent once, for the new reader"
+    assert len(stats) == 1, "published again: answered without inference"
+    for _, cmd in (cmds[1], late[0]):
+        np.testing.assert_array_equal(codecs.decode_twist(cmd), codecs.decode_twist(cmds[0][1]))
     assert not is_zero(cmds[0][1])
     assert procs.stop(node, signal.SIGINT, ros, 15.0)[0] == 0
 
 
-def test_the_trainer_answers_an_image_published_again_with_the_same_command(
+def test_the_trainer_answers_an_image_published_again_only_where_it_did_not_arrive(
         procs, ros, tmp_path: Path) -> None:
-    """The second answer equals the first: the exploration noise of a second act would not."""
+    """The re-sent answer equals the first: the exploration noise of a second act would not."""
     pubs = {role: ros.node.create_publisher(TOPICS[role].msg_type, TOPICS[role].name,
                                             TOPICS[role].qos) for role in ("step_info", "image")}
     cmds = record(ros, Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
@@ -368,12 +435,11 @@ def test_the_trainer_answers_an_image_published_again_with_the_same_command(
     ros.spin_for(0.5)
     pubs["step_info"].publish(codecs.encode_step_info({"episode": 0, "step": 0}, STEP_NS))
     msg = image(STEP_NS, np.random.default_rng(4))
-    for n in (1, 2):
-        pubs["image"].publish(msg)
-        assert ros.spin_until(lambda n=n: len(cmds) >= n, 15.0), procs.output(node)
-    ros.spin_for(0.3)
-    assert len(cmds) == 2 and not is_zero(cmds[0][1])
-    np.testing.assert_array_equal(codecs.decode_twist(cmds[0][1]), codecs.decode_twist(cmds[1][1]))
+    late = republish_with_a_new_reader(ros, lambda: pubs["image"].publish(msg), cmds,
+                                       lambda: procs.output(node))
+    assert len(cmds) == 2 and len(late) == 1 and not is_zero(cmds[0][1])
+    for _, cmd in (cmds[1], late[0]):
+        np.testing.assert_array_equal(codecs.decode_twist(cmd), codecs.decode_twist(cmds[0][1]))
     assert procs.stop(node, signal.SIGINT, ros, 15.0)[0] == 0
 
 

@@ -55,7 +55,7 @@ def test_an_unanswered_step_is_handed_back_after_the_resend_period() -> None:
     assert runner.resend(waited_s=99.0, resend_s=0.0) is None  # 0: never
     step1 = runner.command(FORWARD).step
     assert runner.resend(waited_s=2.1, resend_s=2.0) is step1  # the awaited step, not step 0
-    assert runner.command(FORWARD).step.ground_truth.step == 2  # one answer, one step
+    assert runner.command(UP).step.ground_truth.step == 2  # one answer, one step
 
     realtime = runner_for()
     realtime.start()
@@ -156,3 +156,68 @@ def test_an_initial_shot_the_scene_cannot_fly_is_refused() -> None:
     env = OrbitEnv(load_scene("paper"))
     with pytest.raises(SceneError):
         EpisodeRunner(env, EpisodeConfig(shot=ShotCommand(1.0, 5.0, 50.0)))
+
+
+def recorded_action(step) -> list[float]:
+    return [step.step_info[k] for k in ("action_x", "action_y", "action_z")]
+
+
+def test_a_late_answer_and_its_resent_copy_advance_one_step_not_two() -> None:
+    """Step 1 goes unanswered past the resend period and is published again; its late first
+    answer and the responder's copy both arrive. The copy is held, not taken for step 2: the
+    recorded action of every step is the answer to the step before it."""
+    runner = runner_for(lockstep=True, start=(0.0, 0.0))
+    runner.start()
+    answers = [np.array([0.1, 0.0, 0.0]), np.array([0.2, 0.1, 0.0]), np.array([0.3, 0.0, 0.1])]
+    steps = [runner.command(answers[0]).step]
+    assert runner.resend(waited_s=2.1, resend_s=2.0) is steps[0]  # step 1 goes out again
+    steps.append(runner.command(answers[1]).step)  # the late first answer
+    assert runner.command(answers[1]) is None  # its copy: not the action of step 2
+    assert runner.held is not None and runner.resend(waited_s=2.1, resend_s=2.0) is None
+    steps.append(runner.command(answers[2]).step)
+    assert runner.held is None and runner.duplicates == 1
+    assert [s.ground_truth.step for s in steps] == [1, 2, 3]
+    for step, answer in zip(steps, answers, strict=True):
+        np.testing.assert_allclose(recorded_action(step), answer)
+    assert runner.command(answers[2]).step.ground_truth.step == 4  # step 3 went out once
+
+
+def test_a_held_command_that_no_other_follows_is_the_next_steps_answer() -> None:
+    """The answer to step 2 may equal the one to step 1 (a hover, a saturated command); held
+    as a possible copy, it is taken once step 2 has waited the resend period."""
+    runner = runner_for(lockstep=True, start=(0.0, 0.0))
+    runner.start()
+    hover = np.zeros(3)
+    runner.command(FORWARD)
+    runner.resend(waited_s=2.1, resend_s=2.0)
+    runner.command(hover)
+    assert runner.command(hover) is None
+    assert runner.release_held(waited_s=1.0, resend_s=2.0) is None
+    step = runner.release_held(waited_s=2.1, resend_s=2.0).step
+    assert step.ground_truth.step == 3 and runner.duplicates == 0
+    np.testing.assert_allclose(recorded_action(step), hover)
+    assert runner.release_held(waited_s=9.0, resend_s=2.0) is None
+    assert runner.command(hover).step.ground_truth.step == 4  # nothing more is held
+
+
+def test_without_a_re_publication_equal_answers_are_taken_at_once() -> None:
+    runner = runner_for(lockstep=True, start=(0.0, 0.0))
+    runner.start()
+    assert [runner.command(FORWARD).step.ground_truth.step for _ in range(3)] == [1, 2, 3]
+    assert runner.duplicates == 0
+
+
+def test_a_step_that_raises_leaves_the_step_awaiting_its_action(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    runner = runner_for(lockstep=True, start=(0.0, 0.0))
+    runner.start()
+
+    def fail(action: np.ndarray) -> None:
+        raise SceneError("start [0.0, 0.0] is inside an obstacle")
+
+    monkeypatch.setattr(runner.env, "step", fail)
+    with pytest.raises(SceneError):
+        runner.command(FORWARD)
+    assert runner.waiting and runner.resend(waited_s=2.1, resend_s=2.0) is not None
+    monkeypatch.undo()
+    assert runner.command(FORWARD).step.ground_truth.step == 1
