@@ -26,9 +26,9 @@ unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` already names a profile file of the us
 
 A lockstep responder (teacher, policy, trainer) answers each step through a
 :class:`StepAnswer`: the answer of the stamp it answered last is cached and, when the sim
-publishes that step again, re-sent only if the first publication may not have reached every
-reader, so a late first answer is not followed by a second one (which the sim would take
-for the next step).
+publishes that step again, re-sent unless it reached every reader and this is the first
+re-publication since, so a late first answer is not followed by a copy (which the sim would
+take for the next step).
 """
 
 from __future__ import annotations
@@ -310,12 +310,12 @@ def publish_final_zero(publisher: Publisher) -> bool:
 
 class StepAnswer:
     """A lockstep responder's answers on one publisher: the answer to a stamp is published
-    and cached (:meth:`publish`); when the sim publishes that step again (it got no command
-    within ``lockstep_resend``), :meth:`resend` publishes the cached answer again only if the
-    first publication may not have reached every reader: it went out to none, a reader
-    matched since, or a reliable reader did not acknowledge it within ``ack_timeout_s``. An
-    answer that was only late has been acknowledged by then and is not sent twice (the sim
-    would take the second copy for the next step's action)."""
+    and cached (:meth:`publish`). When the sim publishes that step again (it got no command
+    within ``lockstep_resend``), :meth:`resend` publishes the cached answer again, except at
+    the first re-publication after an answer that reached every reader (:meth:`delivered`):
+    that answer was late, not lost, and crossed the re-publication, and a copy would be taken
+    for the next step's action. A further re-publication of the stamp means the sim did not
+    take the answer (an overflowing queue drops what DDS acknowledged), so it is re-sent."""
 
     def __init__(self, publisher: Publisher, ack_timeout_s: float = ACK_TIMEOUT_S) -> None:
         self.publisher = publisher
@@ -327,27 +327,32 @@ class StepAnswer:
         """The cached answer to :attr:`ns`."""
         self.resent = 0
         """Answers published again."""
+        self.repeats = 0
+        """Re-publications of :attr:`ns` seen since it was answered."""
         self._readers = 0
 
     def publish(self, ns: int, msg: Any) -> None:
         """Publish ``msg`` as the answer to stamp ``ns`` and cache it."""
-        self.publisher.publish(msg)
-        self.ns, self.msg = ns, msg
-        self._readers = self.publisher.get_subscription_count()
+        self._send(msg)
+        self.ns, self.msg, self.repeats = ns, msg, 0
 
     def resend(self, ns: int) -> bool:
         """Step ``ns`` was published again: re-send its cached answer if ``ns`` is the stamp
-        answered last and that answer may not have reached every reader; True if re-sent."""
-        if ns != self.ns or self.msg is None or self.delivered():
+        answered last, unless this is the first re-publication since an answer that reached
+        every reader; True if re-sent."""
+        if ns != self.ns or self.msg is None:
             return False
-        self.publish(ns, self.msg)
+        self.repeats += 1
+        if self.repeats == 1 and self.delivered():
+            return False
+        self._send(self.msg)
         self.resent += 1
         return True
 
     def delivered(self) -> bool:
         """Whether the last publication reached every reader matched now: there was one, none
-        matched since, and the reliable ones acknowledged it (a best-effort reader never
-        says, so it counts as not reached)."""
+        matched since, and the reliable ones acknowledged it within ``ack_timeout_s`` (a
+        best-effort reader never says, so it counts as not reached)."""
         readers = self.publisher.get_subscription_count()
         if self._readers == 0 or readers > self._readers:
             return False
@@ -358,6 +363,10 @@ class StepAnswer:
     def final_zero(self) -> bool:
         """Publish the final zero Twist (:func:`publish_final_zero`)."""
         return publish_final_zero(self.publisher)
+
+    def _send(self, msg: Any) -> None:
+        self.publisher.publish(msg)
+        self._readers = self.publisher.get_subscription_count()
 
 
 def coerce_param(value: Any, default: Any) -> Any:

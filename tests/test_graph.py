@@ -102,22 +102,20 @@ def observed_start(ros, profile: str) -> list[str]:
     return ["--set", f"sim.wait_for_subscribers={count}"]
 
 
-def republish_with_a_new_reader(ros, publish: Callable[[], None], cmds: list,
-                                output: Callable[[], str], msg_type: type = Twist,
-                                topic: str = "/cmd_vel") -> list:
-    """Publish a step (``publish()``) and wait for its answer on ``cmds``; subscribe a second
-    reader and publish the step again (the answer is re-sent: the new reader has not got it),
-    then once more (every reader acknowledged it: nothing is sent). The new reader's list.
-    ``output()``: the responder's output, for a failure message."""
+def republish_twice(ros, publish: Callable[[], None], cmds: list,
+                    output: Callable[[], str]) -> None:
+    """Publish a step (``publish()``) and wait for its answer on ``cmds``; publish it again:
+    the answer was acknowledged, so this re-publication is taken for one that crossed it and
+    gets nothing; publish it a third time: the sim evidently did not take the answer, which
+    is re-sent. ``output()``: the responder's output, for a failure message."""
     publish()
     assert ros.spin_until(lambda: len(cmds) >= 1, 15.0), output()
-    late = record(ros, msg_type, topic, TOPICS["cmd_vel"].qos)
-    ros.spin_for(1.0)  # the node's writer matches the new reader
-    publish()
-    assert ros.spin_until(lambda: len(late) >= 1, 15.0), output()
     publish()
     ros.spin_for(1.0)
-    return late
+    assert len(cmds) == 1, "a copy of an acknowledged answer at its first re-publication"
+    publish()
+    assert ros.spin_until(lambda: len(cmds) >= 2, 15.0), output()
+    ros.spin_for(0.3)
 
 
 def image(ns: int, rng: np.random.Generator) -> Image:
@@ -618,8 +616,8 @@ def test_sigterm_shutdown_of_a_flying_teacher_sends_a_final_zero(procs, ros) -> 
 
 
 def test_teacher_resends_its_answer_to_a_step_published_again(procs, ros) -> None:
-    """A lockstep re-publication gets the first answer again, without a second solve, where
-    it may not have arrived: a reader that matched after it went out."""
+    """A lockstep re-publication gets the first answer again, without a second solve, unless
+    it is the first since an acknowledged answer (see republish_twice)."""
     gt = OrbitEnv("paper").reset(seed=0)[1]["ground_truth"]
     step = [("obstacles", codecs.encode_obstacles(np.zeros((0, 7)), gt.spheres, 0)),
             ("odom", codecs.encode_odom(gt.q, gt.yaw, gt.a_prev, 0)),
@@ -639,12 +637,10 @@ def test_teacher_resends_its_answer_to_a_step_published_again(procs, ros) -> Non
         for role, msg in step:
             pubs[role].publish(msg)
 
-    late = republish_with_a_new_reader(ros, publish, answers, lambda: procs.output(teacher),
-                                       TwistStamped, "/teacher/cmd_vel")
-    assert [codecs.stamp_ns(m) for _, m in answers + late] == [0, 0, 0]
-    for _, answer in (answers[1], late[0]):
-        np.testing.assert_array_equal(codecs.decode_twist_stamped(answer),
-                                      codecs.decode_twist_stamped(answers[0][1]))
+    republish_twice(ros, publish, answers, lambda: procs.output(teacher))
+    assert [codecs.stamp_ns(m) for _, m in answers] == [0, 0]
+    np.testing.assert_array_equal(codecs.decode_twist_stamped(answers[0][1]),
+                                  codecs.decode_twist_stamped(answers[1][1]))
     assert len(stats) == 1, "the step published again was solved again"
     teacher.send_signal(signal.SIGTERM)
     assert procs.wait(teacher, 15)[0] == 0

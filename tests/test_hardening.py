@@ -36,7 +36,7 @@ from tests.test_graph import (
     launch,
     make_checkpoint,
     record,
-    republish_with_a_new_reader,
+    republish_twice,
 )
 
 # --- the shared checks of the codec layer ----------------------------------------------------
@@ -157,10 +157,12 @@ def test_an_internal_error_out_of_a_callback_ends_the_node_with_exit_code_1(
         assert (node.exit_code, node.bad_msgs) == (1, 0)
 
 
-def test_an_answer_is_sent_again_only_if_it_may_not_have_arrived(ros_domain: int) -> None:
-    """StepAnswer: an answer that went out to no reader is re-sent on the step's
-    re-publication; once a reader has it (acknowledged), a re-publication re-sends nothing,
-    so a late answer is never followed by a copy."""
+def test_an_answer_is_sent_again_unless_it_crossed_the_re_publication(
+        ros_domain: int) -> None:
+    """StepAnswer: an answer that went out to no reader, or to fewer readers than there are
+    now, is re-sent at the step's first re-publication; one that every reader acknowledged is
+    not (it crossed the re-publication: a copy would be taken for the next step), but it is
+    at the next re-publication (the sim did not take it)."""
     from orbit_msgs_py.runtime import StepAnswer
 
     del ros_domain
@@ -174,13 +176,22 @@ def test_an_answer_is_sent_again_only_if_it_may_not_have_arrived(ros_domain: int
         assert answer.resend(6) is False  # not the stamp answered
         assert answer.resend(7) is True
         assert _spin_until(executor, lambda: len(got) == 1)
-        assert answer.resend(7) is False  # acknowledged: no copy
-        executor.spin_once(timeout_sec=0.3)
-        assert len(got) == 1 and answer.resent == 1
         np.testing.assert_array_equal(codecs.decode_twist(got[0]), [0.5, 0.0, 0.1])
         answer.publish(8, Twist())
         assert _spin_until(executor, lambda: len(got) == 2)
-        assert answer.resend(8) is False and answer.resend(7) is False
+        assert answer.resend(8) is False  # acknowledged: the re-publication crossed it
+        executor.spin_once(timeout_sec=0.3)
+        assert len(got) == 2
+        assert answer.resend(8) is True and answer.resend(7) is False
+        assert _spin_until(executor, lambda: len(got) == 3) and answer.resent == 2
+        late: list[Twist] = []
+        node.create_subscription(Twist, "/cmd_vel", late.append, TOPICS["cmd_vel"].qos)
+        assert _spin_until(executor, lambda: answer.publisher.get_subscription_count() == 2)
+        answer.publish(9, Twist())
+        assert _spin_until(executor, lambda: len(late) == 1)
+        node.create_subscription(Twist, "/cmd_vel", late.append, TOPICS["cmd_vel"].qos)
+        assert _spin_until(executor, lambda: answer.publisher.get_subscription_count() == 3)
+        assert answer.resend(9) is True  # a reader matched since: it has not got it
 
 
 # --- the MPC's inputs and solve time ---------------------------------------------------------
@@ -361,12 +372,46 @@ def test_a_teacher_fed_bad_steps_keeps_answering_and_stops_on_sigint(procs, ros)
     far_stats, last_stats = stats_values(stats[1][1]), stats_values(stats[2][1])
     assert far_stats["fallback"] == "shifted" and far_stats["rejected"] == "1"
     assert last_stats["success"] == "true" and last_stats["failures"] == "0"
+    # 0 and 5 poses, the 5000-digit step; the 8 spheres too unless the latched obstacles
+    # that followed replaced them first
+    assert int(last_stats["bad_msgs"]) >= 3
     assert len(cmds) == 3 and n_spheres == 7
 
     code, out = procs.stop(teacher, signal.SIGINT, ros, 15.0)
     assert code == 0, out
     assert "dropped a malformed" in out and "Traceback" not in out
     assert len(cmds) == 4 and is_zero(cmds[-1][1])
+
+
+def test_a_teacher_solves_at_the_sims_step_period_and_says_what_it_waits_for(
+        procs, ros) -> None:
+    """A sim stepping every 0.25 s, the teacher's scene every 0.4 s: the teacher finds the
+    episode's obstacles (stamped 3 steps before step 3) at the sim's period, read off the
+    reference path, and warns about the two periods; while they are missing it says so."""
+    state = _start_state()
+    pubs = _teacher_input_publishers(ros)
+    answers = record(ros, TwistStamped, "/teacher/cmd_vel", TOPICS["teacher_cmd_vel"].qos)
+    teacher = procs.node("orbit_mpc.node")
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()),
+                          START_TIMEOUT), procs.output(teacher)
+    ros.spin_for(1.0)
+    period = STEP_NS * 5 // 8
+    ns = 3 * period
+    step = [("odom", codecs.encode_odom(state["q"], state["yaw"], state["a_prev"], ns)),
+            ("reference_path", codecs.encode_reference_path(state["q_ref"], ns, step_ns=period)),
+            ("step_info", codecs.encode_step_info({"episode": 0, "step": 3}, ns))]
+    for _ in range(2):  # the step, then (obstacles still missing) its re-publication
+        for role, msg in step:
+            pubs[role].publish(msg)
+        ros.spin_for(1.5)
+    assert not answers
+    pubs["obstacles"].publish(codecs.encode_obstacles(np.zeros((0, 7)), state["spheres"], 0))
+    assert ros.spin_until(lambda: answers, 15.0), procs.output(teacher)
+    assert codecs.stamp_ns(answers[0][1]) == ns
+    code, out = procs.stop(teacher, signal.SIGINT, ros, 15.0)
+    assert code == 0, out
+    assert "the sim steps every 0.25 s, the teacher's scene every 0.4 s" in out
+    assert "for the obstacles of its episode, stamped 0.000 s" in out
 
 
 def test_sigint_ends_a_teacher_in_the_middle_of_a_solve_that_never_ends(procs, ros) -> None:
@@ -398,7 +443,7 @@ def test_sigint_ends_a_teacher_in_the_middle_of_a_solve_that_never_ends(procs, r
 # --- a lost command is answered again ---------------------------------------------------------
 
 
-def test_the_policy_answers_an_image_published_again_only_where_it_did_not_arrive(
+def test_the_policy_answers_an_image_published_again_unless_it_crossed_the_first(
         procs, ros, tmp_path: Path) -> None:
     checkpoint = make_checkpoint(tmp_path / "random.safetensors")
     pub = ros.node.create_publisher(Image, "/camera/image_raw", TOPICS["image"].qos)
@@ -411,17 +456,14 @@ def test_the_policy_answers_an_image_published_again_only_where_it_did_not_arriv
         procs.output(node)
     ros.spin_for(0.5)
     msg = image(STEP_NS, np.random.default_rng(3))
-    late = republish_with_a_new_reader(ros, lambda: pub.publish(msg), cmds,
-                                       lambda: procs.output(node))
-    assert len(cmds) == 2 and len(late) == 1, "re-sent once, for the new reader"
-    assert len(stats) == 1, "published again: answered without inference"
-    for _, cmd in (cmds[1], late[0]):
-        np.testing.assert_array_equal(codecs.decode_twist(cmd), codecs.decode_twist(cmds[0][1]))
+    republish_twice(ros, lambda: pub.publish(msg), cmds, lambda: procs.output(node))
+    assert len(cmds) == 2 and len(stats) == 1, "published again: answered without inference"
+    np.testing.assert_array_equal(codecs.decode_twist(cmds[0][1]), codecs.decode_twist(cmds[1][1]))
     assert not is_zero(cmds[0][1])
     assert procs.stop(node, signal.SIGINT, ros, 15.0)[0] == 0
 
 
-def test_the_trainer_answers_an_image_published_again_only_where_it_did_not_arrive(
+def test_the_trainer_answers_an_image_published_again_unless_it_crossed_the_first(
         procs, ros, tmp_path: Path) -> None:
     """The re-sent answer equals the first: the exploration noise of a second act would not."""
     pubs = {role: ros.node.create_publisher(TOPICS[role].msg_type, TOPICS[role].name,
@@ -435,11 +477,9 @@ def test_the_trainer_answers_an_image_published_again_only_where_it_did_not_arri
     ros.spin_for(0.5)
     pubs["step_info"].publish(codecs.encode_step_info({"episode": 0, "step": 0}, STEP_NS))
     msg = image(STEP_NS, np.random.default_rng(4))
-    late = republish_with_a_new_reader(ros, lambda: pubs["image"].publish(msg), cmds,
-                                       lambda: procs.output(node))
-    assert len(cmds) == 2 and len(late) == 1 and not is_zero(cmds[0][1])
-    for _, cmd in (cmds[1], late[0]):
-        np.testing.assert_array_equal(codecs.decode_twist(cmd), codecs.decode_twist(cmds[0][1]))
+    republish_twice(ros, lambda: pubs["image"].publish(msg), cmds, lambda: procs.output(node))
+    assert len(cmds) == 2 and not is_zero(cmds[0][1])
+    np.testing.assert_array_equal(codecs.decode_twist(cmds[0][1]), codecs.decode_twist(cmds[1][1]))
     assert procs.stop(node, signal.SIGINT, ros, 15.0)[0] == 0
 
 

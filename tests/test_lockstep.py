@@ -1,10 +1,11 @@
 """Lockstep over DDS: a late answer never shifts the sim's actions by a step
-(docs/hardening.md, "A late answer is not taken for the next step")."""
+(docs/hardening.md, "A lost command is answered again, a late one is not taken twice")."""
 
 from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -34,17 +35,19 @@ def answer_of(k: int) -> np.ndarray:
 @pytest.mark.parametrize("resends", ["step_answer", "always"])
 def test_a_late_first_answer_shifts_no_action(tmp_path: Path, procs, ros, resends: str) -> None:
     """A responder answers step 2 after 0.8 s (lockstep_resend 0.3 s) and then sees the step's
-    two re-publications. With StepAnswer (what the nodes use) it re-sends nothing, the first
-    answer having been acknowledged; with "always" (each re-publication answered again, as the
-    nodes did before) the sim holds the two copies and drops them. Either way the action the
-    sim records for step k + 1 is the answer to step k."""
+    re-publications (two or more). With StepAnswer (what the nodes use) it re-sends nothing
+    at the first, the answer having been acknowledged; with "always" (each re-publication
+    answered again, as the nodes did before) it re-sends at every one. The sim holds every
+    copy and drops it: the action it records for step k + 1 is the answer to step k."""
     answer = StepAnswer(ros.node.create_publisher(Twist, "/cmd_vel", TOPICS["cmd_vel"].qos))
     stamps: list[int] = []
     copies: list[int] = []
+    repeats: list[int] = []
 
     def on_image(msg: Image) -> None:
         ns = codecs.stamp_ns(msg)
         if ns == answer.ns:
+            repeats.append(ns)
             if resends == "always":
                 answer.publish(ns, answer.msg)
             if resends == "always" or answer.resend(ns):
@@ -68,7 +71,9 @@ def test_a_late_first_answer_shifts_no_action(tmp_path: Path, procs, ros, resend
     run = json.loads(summary.read_text())
     assert run["steps"] == STEPS
     assert "publishing it again" in out  # the late step went out again
-    assert copies if resends == "always" else not copies  # StepAnswer: acknowledged, no copy
+    first = 1 if resends == "step_answer" else 0  # StepAnswer: none at the first re-publication
+    assert Counter(copies) == +Counter({ns: n - first for ns, n in Counter(repeats).items()})
+    assert Counter(repeats)[stamps[LATE_STEP]] >= 2
     assert run["duplicate_cmds"] == len(copies), out
     by_stamp = {codecs.stamp_ns(m): codecs.decode_step_info(m) for _, m in infos}
     recorded = {info["step"]: [info[f"action_{a}"] for a in "xyz"]
