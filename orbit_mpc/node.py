@@ -13,9 +13,9 @@ there and predicted at that velocity over the horizon, as in :class:`OrbitEnv`'s
 Arrival order does not matter; a complete step is solved once, and the warm start is dropped
 at every new episode. A step published again (lockstep re-publication: the sim got no command)
 is not solved again, but its answer is re-sent on ``/teacher/cmd_vel`` (and, flying, on
-``/cmd_vel``) where the first one may not have arrived (lost, or gone out before a subscriber
-had matched; :class:`~orbit_msgs_py.runtime.StepAnswer`); consumers keep the first answer per
-stamp.
+``/cmd_vel``), except at the first re-publication after an answer every reader acknowledged,
+which crossed it (:class:`~orbit_msgs_py.runtime.StepAnswer`); consumers keep the first
+answer per stamp.
 
 Inputs are checked against the MPC's config before use (see docs/hardening.md): a reference
 path of fewer than ``horizon`` poses or more obstacle spheres than ``n_spheres`` is dropped

@@ -20,9 +20,10 @@ An image-only policy subscribes only ``/camera/image_raw`` and publishes ``/cmd_
 (Twist, base_link) for every new image, then ``/policy/stats`` (DiagnosticArray stamped like
 the image: forward-pass time ``infer_ms`` and callback-to-publish time ``node_ms``). The image
 of the stamp answered last, published again (lockstep re-publication: the sim got no
-command), gets the same command again without a second forward pass if the first one may not
-have arrived (:class:`~orbit_msgs_py.runtime.StepAnswer`); a stamp older than the last one (a
-restarted sim) resets the recurrent state.
+command), gets the same command again without a second forward pass, except at the first
+re-publication after an acknowledged answer, which crossed it
+(:class:`~orbit_msgs_py.runtime.StepAnswer`); a stamp older than the last one (a restarted
+sim) resets the recurrent state.
 
 A policy with ``shot_lag`` also needs the onboard shot-lag estimate of each image
 (:class:`orbit_policy.shot.ShotProgress`: ``shot_omega`` times the shot clock minus the

@@ -25,8 +25,8 @@ after a step that went out n > 1 times was answered with command c, up to n - 1 
 equal to c (bit for bit) are not taken for the next step: each is held
 (:attr:`~EpisodeRunner.held`, counted in :attr:`~EpisodeRunner.duplicates`) and dropped
 when a different command arrives. One that stays alone was the next step's real answer (a
-responder does not re-send an answer the sim acknowledged): once the step has waited the
-resend period, :meth:`~EpisodeRunner.release_held` takes it.
+repeated hover or saturated command): once the step has waited the resend period,
+:meth:`~EpisodeRunner.release_held` takes it, instead of re-publishing the step.
 """
 
 from __future__ import annotations

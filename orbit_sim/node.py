@@ -52,11 +52,12 @@ Modes (parameter ``mode``):
   The first step is published once /cmd_vel has a publisher and the start-up barrier is
   passed (both for ``lockstep_settle``, for discovery); if no command comes within
   ``lockstep_resend`` the same step is published again, so a responder must answer each
-  stamp once and re-send that answer only if it did not arrive (the orbit nodes'
-  :class:`~orbit_msgs_py.runtime.StepAnswer`). After a step published again, a command equal
-  to its answer is held as that answer's late duplicate, not taken for the next step (see
-  :mod:`orbit_sim.episode_runner`; ``duplicate_cmds`` in the stats and the summary). Under a
-  seed the trajectory equals OrbitEnv stepped in-process with the same actions.
+  stamp once and re-send that answer at a re-publication, except where it crossed it (the
+  orbit nodes' :class:`~orbit_msgs_py.runtime.StepAnswer`). After a step published again, a
+  command equal to its answer is held as that answer's late duplicate, not taken for the next
+  step (see :mod:`orbit_sim.episode_runner`; ``duplicate_cmds`` in the stats and the
+  summary). Under a seed the trajectory equals OrbitEnv stepped in-process with the same
+  actions.
 
 After the terminal (terminated/truncated) step has been published, the next command (or
 tick) starts the next episode instead of stepping; so does a call of ``~/reset``

@@ -6,8 +6,9 @@ with ``wait_for_teacher`` (default), the teacher's a_MPC_k are in: a_k = mu(o_k)
 (``DDPGAgent.act``; the OU noise restarts at every step 0) is published on ``/cmd_vel``. A
 terminal step is answered with a zero Twist, on which the lockstep sim starts the next
 episode. Each stamp is acted on once; the image of the stamp answered last, published again
-(lockstep re-publication: the sim got no command), gets the same command again if the first
-one may not have arrived (:class:`~orbit_msgs_py.runtime.StepAnswer`).
+(lockstep re-publication: the sim got no command), gets the same command again, except at
+the first re-publication after an acknowledged answer, which crossed it
+(:class:`~orbit_msgs_py.runtime.StepAnswer`).
 
 All pieces, a_k included, go to a :class:`~orbit_trainer.assembly.TransitionAssembler`, which
 joins them by exact stamp; every complete transition goes into the ReplayBuffer and is
@@ -25,10 +26,11 @@ the image come from the step info, which records the sim's shot-lag estimate and
 is checked and written, last.safetensors, state.pt and buffer.npz are written every
 ``checkpoint_every`` episodes and at shutdown (state.pt's env_rng is None: the sim owns the
 env), and a run resumes from them. The checkpoint due at an episode's end is written after
-the answer to its terminal step has gone out, so a slow write delays the next step's
-publication, not the answer the sim waits for. The node neither evaluates nor has an
-episode budget:
-the sim's ``episodes`` or ``max_steps`` end the run.
+the answer to its terminal step has gone out: a slow write (longer than the sim's
+``lockstep_resend``) then delays the answer to the next episode's step 0, which the sim
+re-publishes meanwhile, and the answer's late arrival is kept from shifting a step by
+:class:`~orbit_msgs_py.runtime.StepAnswer` and the sim. The node neither evaluates nor has
+an episode budget: the sim's ``episodes`` or ``max_steps`` end the run.
 
 With ``graphs:=K`` (K >= 1) the node learns from K graphs at once, each a sim and a teacher in
 its own namespace ``drone1`` ... ``droneK`` (relative to the trainer's, as ``orbit launch train
