@@ -5,7 +5,8 @@
 # export      (workstation image, one-shot) writes the ONNX artifact into the volume `models`
 #             (ORBIT_CHECKPOINT unset: the committed default policy; ../runs is mounted at /runs);
 # workstation (workstation image) runs the sim and the MPC teacher (fly:=false, reference only);
-# policy      (onboard image) runs the policy node on the ONNX artifact and alone flies /cmd_vel.
+# policy      (onboard image) runs the policy node on the ONNX artifact (-> /policy/cmd_vel);
+# shield      (onboard image, orbit-shield) limits it by the LiDAR and alone flies /cmd_vel.
 #
 # Both use one ROS domain (ROS_DOMAIN_ID, default 0) with LOCALHOST discovery over the host's
 # network and IPC namespaces, so Fast DDS may use shared memory between the two containers.
@@ -54,6 +55,17 @@ services:
     depends_on:
       export:
         condition: service_completed_successfully
+
+  shield:
+    image: orbit-onboard
+    entrypoint: ["orbit-shield"]
+    command: ["--ros-args", "-p", "use_sim_time:=true"]
+    environment: *ros-env
+    network_mode: host
+    ipc: host
+    stop_grace_period: 5s
+    depends_on:
+      - policy
 
 volumes:
   models:

@@ -33,6 +33,7 @@ def generate_launch_description() -> LaunchDescription:
             name='orbit_policy',
             parameters=[{
                 'checkpoint': '',
+                'cmd_vel_topic': 'cmd_vel',
                 'use_sim_time': True,
             }],
             output='screen',

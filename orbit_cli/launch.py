@@ -81,6 +81,9 @@ COMMAND_PUBLISHERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.s
 """Modules whose node publishes ``cmd_vel`` in the graph's namespace (unless its
 ``cmd_vel_topic`` names another topic, as the policy's does behind the shield)."""
 CMD_VEL_TOPICS = ("/cmd_vel", "cmd_vel")
+DEFAULT_CMD_TOPICS = {"orbit_policy.node": "policy/cmd_vel"}
+"""A command publisher's ``cmd_vel_topic`` when the profile sets none (else ``cmd_vel``): the
+policy's is the shield's input."""
 TEACHER_MODULE = "orbit_mpc.node"
 TRAINER_MODULE = "orbit_trainer.node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
@@ -204,7 +207,8 @@ def publishes_command(spec: NodeSpec) -> bool:
     if spec.module == TEACHER_MODULE:
         return spec.params.get("fly") is True
     return (spec.module in COMMAND_PUBLISHERS
-            and spec.params.get("cmd_vel_topic", "cmd_vel") in CMD_VEL_TOPICS)
+            and spec.params.get("cmd_vel_topic", DEFAULT_CMD_TOPICS.get(spec.module, "cmd_vel"))
+            in CMD_VEL_TOPICS)
 
 
 def set_start_barrier(profile: Profile) -> None:

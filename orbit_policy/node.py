@@ -16,14 +16,17 @@ where the step info's ``shot_count`` changed, with the omega of its shot, so tha
 sim's at every stamp). The commanded shot goes into the stats as ``shot_radius``,
 ``shot_altitude``, ``shot_speed``.
 
-An image-only policy subscribes only ``/camera/image_raw`` and publishes ``/cmd_vel``
-(Twist, base_link) for every new image, then ``/policy/stats`` (DiagnosticArray stamped like
-the image: forward-pass time ``infer_ms`` and callback-to-publish time ``node_ms``). The image
-of the stamp answered last, published again (lockstep re-publication: the sim got no
-command), gets the same command again without a second forward pass, except at the first
-re-publication after an acknowledged answer, which crossed it
-(:class:`~orbit_msgs_py.runtime.StepAnswer`); a stamp older than the last one (a restarted
-sim) resets the recurrent state.
+An image-only policy subscribes only ``/camera/image_raw`` and publishes its command (Twist,
+base_link) for every new image on ``cmd_vel_topic``: by default ``policy/cmd_vel``, the input
+of the LiDAR shield (the topic contract: policy -> shield -> ``/cmd_vel``), so a policy started
+without a shield commands nothing; ``cmd_vel_topic:=/cmd_vel`` flies unshielded (the
+``fly-mavros`` profile, where the bridge reads ``/cmd_vel``), then ``/policy/stats``
+(DiagnosticArray stamped like the image: forward-pass time ``infer_ms`` and
+callback-to-publish time ``node_ms``). The image of the stamp answered last, published again
+(lockstep re-publication: the sim got no command), gets the same command again without a
+second forward pass, except at the first re-publication after an acknowledged answer, which
+crossed it (:class:`~orbit_msgs_py.runtime.StepAnswer`); a stamp older than the last one (a
+restarted sim) resets the recurrent state.
 
 A policy with ``shot_lag`` also needs the onboard shot-lag estimate of each image
 (:class:`orbit_policy.shot.ShotProgress`: ``shot_omega`` times the shot clock minus the
@@ -63,7 +66,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs
-from orbit_msgs_py.contract import STEP_INFO_SHOT, STEP_S
+from orbit_msgs_py.contract import STEP_INFO_SHOT, STEP_S, TOPICS
 from orbit_msgs_py.runtime import (
     NodeStartError,
     OrbitNode,
@@ -130,7 +133,9 @@ class PolicyNode(OrbitNode):
             lag_omega = omega or (self.scene_omega() if "shot_lag" in self.inputs else 0.0)
             self.shot = ShotLagJoin(lag_omega, wait_for_step="step_info" in topics)
 
-        self.cmd_pub = self.contract_publisher("cmd_vel")
+        self.cmd_pub = self.contract_publisher("cmd_vel", self.param(
+            "cmd_vel_topic", self.resolve_topic_name(TOPICS["policy_cmd_vel"].name),
+            "command topic: the shield's input (default); cmd_vel flies without the shield"))
         self.answer = StepAnswer(self.cmd_pub)
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
         handlers = {"odom": self.on_odom, "step_info": self.on_info,

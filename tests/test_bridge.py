@@ -190,7 +190,8 @@ def test_bridge_zeroes_the_stream_before_the_policy_failsafe(tmp_path: Path, pro
     """Images stop: the bridge's zero reaches the MAVROS topic after the last image and before
     the policy node's own failsafe zero on /cmd_vel; malformed input is dropped and counted."""
     policy = procs.node("orbit_policy.node", "-p",
-                        f"checkpoint:={make_checkpoint(tmp_path / 'p.safetensors')}")
+                        f"checkpoint:={make_checkpoint(tmp_path / 'p.safetensors')}",
+                        "-p", "cmd_vel_topic:=/cmd_vel")
     node = procs.start("-c", blocked_run_code("orbit_policy.bridge_node"), "--ros-args",
                        "-p", "output:=mavros")
     images = ros.node.create_publisher(Image, TOPICS["image"].absolute, TOPICS["image"].qos)

@@ -25,9 +25,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from orbit_cli.launch import (
     LaunchError,
+    NodeSpec,
     apply_overrides,
     load_profile,
     profile_names,
+    publishes_command,
     set_start_barrier,
 )
 from orbit_mpc.teacher import MPCTeacher
@@ -149,6 +151,15 @@ def test_policy_controller_missing_checkpoint_names_orbit_train(tmp_path: Path) 
     if not DEFAULT_CHECKPOINT.exists():
         with pytest.raises(FileNotFoundError, match="orbit train"):
             PolicyController.from_checkpoint(None)
+
+
+def test_a_policy_flies_only_where_its_profile_says_so() -> None:
+    """The policy node's default topic is the shield's input: a profile that sets no
+    ``cmd_vel_topic`` does not fly it (the sim need not wait for its command)."""
+    mavros = load_profile("fly-mavros").node("policy")
+    assert mavros.params["cmd_vel_topic"] == "cmd_vel" and publishes_command(mavros)
+    bare = NodeSpec("policy", mavros.module, {"checkpoint": ""})
+    assert not publishes_command(bare)
 
 
 def test_profiles_and_overrides() -> None:
@@ -274,6 +285,8 @@ def test_the_policy_node_subscribes_to_exactly_its_inputs_topics(tmp_path: Path,
 
     assert ros.spin_until(subscribed, START_TIMEOUT), procs.output(node)
     assert set(topics) - {"/clock", "/parameter_events"} == INPUT_TOPICS[inputs], topics
+    published = dict(ros.node.get_publisher_names_and_types_by_node("orbit_policy", "/"))
+    assert "/policy/cmd_vel" in published and "/cmd_vel" not in published  # the shield's input
     code, out = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, out
 
@@ -452,7 +465,7 @@ def test_policy_failsafe_then_sigint_shutdown(procs, ros, checkpoint: Path) -> N
     a final zero Twist."""
     period = 0.2
     node = procs.node("orbit_policy.node", "-p", f"checkpoint:={checkpoint}",
-                      "-p", f"frame_period:={period}")
+                      "-p", f"frame_period:={period}", "-p", "cmd_vel_topic:=/cmd_vel")
     pub = ros.node.create_publisher(Image, "/camera/image_raw", TOPICS["image"].qos)
     cmds = record(ros, Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and

@@ -450,7 +450,8 @@ def test_the_policy_answers_an_image_published_again_unless_it_crossed_the_first
     cmds = record(ros, Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
     stats = record(ros, DiagnosticArray, "/policy/stats", TOPICS["step_info"].qos)
     node = procs.node("orbit_policy.node", "-p", f"checkpoint:={checkpoint}",
-                      "-p", "failsafe_periods:=1000.0")  # no zero command between the images
+                      "-p", "failsafe_periods:=1000.0",  # no zero command between the images
+                      "-p", "cmd_vel_topic:=/cmd_vel")
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and
                           ros.node.count_publishers("/policy/stats") > 0, START_TIMEOUT), \
         procs.output(node)

@@ -55,7 +55,8 @@ def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backen
     procs.env = split_env(procs.env)
     node = procs.start("-c", blocked_run_code("orbit_policy.node"), "--ros-args",
                        "-p", f"checkpoint:={model}", "-p", f"backend:={backend}",
-                       "-p", "shot_start:=first_image", "-p", "shot_omega:=0.3")
+                       "-p", "shot_start:=first_image", "-p", "shot_omega:=0.3",
+                       "-p", "cmd_vel_topic:=/cmd_vel")
     pub = ros.node.create_publisher(Image, "/camera/image_raw", TOPICS["image"].qos)
     odom = ros.node.create_publisher(Odometry, "/odom", TOPICS["odom"].qos)
     cmds: list[Twist] = []

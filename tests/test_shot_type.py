@@ -159,7 +159,8 @@ def test_the_onboard_node_flies_a_declared_chase_and_drops_an_undeclared_flyby(
         tmp_path: Path, procs, ros) -> None:
     procs.env = split_env(procs.env)
     node = procs.start("-c", blocked_run_code("orbit_policy.node"), "--ros-args",
-                       "-p", f"checkpoint:={_shot_policy(tmp_path / 'p.safetensors')}")
+                       "-p", f"checkpoint:={_shot_policy(tmp_path / 'p.safetensors')}",
+                       "-p", "cmd_vel_topic:=/cmd_vel")
     shots = ros.node.create_publisher(DiagnosticArray, TOPICS["shot_command"].name,
                                       TOPICS["shot_command"].qos)
     images = ros.node.create_publisher(Image, "/camera/image_raw", TOPICS["image"].qos)

@@ -2,8 +2,9 @@
 # setpoints (TwistStamped, local ENU, 20 Hz) -> sim. command_timeout 0.45 s: the zero goes out
 # at most 0.45 s after the last command, so within 0.5 s of the last image whatever the phase
 # of the stream (the policy answers an image in a few ms; `orbit bench failsafe`).
-# A shield goes between policy and bridge: policy cmd_vel_topic /policy/cmd_vel, shield
-# /policy/cmd_vel -> /cmd_vel; the bridge keeps reading /cmd_vel.
+# Unshielded: the policy's cmd_vel_topic is set to cmd_vel (its default, policy/cmd_vel, is the
+# shield's input). A shield goes between policy and bridge by dropping that line and adding the
+# shield node (/policy/cmd_vel -> /cmd_vel); the bridge keeps reading /cmd_vel.
 description: sim (MAVROS input) + policy + bridge (output mavros), realtime
 until: sim
 nodes:
@@ -16,6 +17,7 @@ nodes:
     module: orbit_policy.node
     params:
       checkpoint: ""
+      cmd_vel_topic: cmd_vel
       use_sim_time: true
   bridge:
     module: orbit_policy.bridge_node
