@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +25,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from orbit_cli.launch import (
     LaunchError,
+    NodeSpec,
     apply_overrides,
     load_profile,
     profile_names,
+    publishes_command,
     set_start_barrier,
 )
 from orbit_mpc.teacher import MPCTeacher
@@ -101,6 +104,22 @@ def observed_start(ros, profile: str) -> list[str]:
     return ["--set", f"sim.wait_for_subscribers={count}"]
 
 
+def republish_twice(ros, publish: Callable[[], None], cmds: list,
+                    output: Callable[[], str]) -> None:
+    """Publish a step (``publish()``) and wait for its answer on ``cmds``; publish it again:
+    the answer was acknowledged, so this re-publication is taken for one that crossed it and
+    gets nothing; publish it a third time: the sim evidently did not take the answer, which
+    is re-sent. ``output()``: the responder's output, for a failure message."""
+    publish()
+    assert ros.spin_until(lambda: len(cmds) >= 1, 15.0), output()
+    publish()
+    ros.spin_for(1.0)
+    assert len(cmds) == 1, "a copy of an acknowledged answer at its first re-publication"
+    publish()
+    assert ros.spin_until(lambda: len(cmds) >= 2, 15.0), output()
+    ros.spin_for(0.3)
+
+
 def image(ns: int, rng: np.random.Generator) -> Image:
     return codecs.encode_image(rng.integers(0, 256, (84, 84, 3), dtype=np.uint8), ns)
 
@@ -132,6 +151,15 @@ def test_policy_controller_missing_checkpoint_names_orbit_train(tmp_path: Path) 
     if not DEFAULT_CHECKPOINT.exists():
         with pytest.raises(FileNotFoundError, match="orbit train"):
             PolicyController.from_checkpoint(None)
+
+
+def test_a_policy_flies_only_where_its_profile_says_so() -> None:
+    """The policy node's default topic is the shield's input: a profile that sets no
+    ``cmd_vel_topic`` does not fly it (the sim need not wait for its command)."""
+    mavros = load_profile("fly-mavros").node("policy")
+    assert mavros.params["cmd_vel_topic"] == "cmd_vel" and publishes_command(mavros)
+    bare = NodeSpec("policy", mavros.module, {"checkpoint": ""})
+    assert not publishes_command(bare)
 
 
 def test_profiles_and_overrides() -> None:
@@ -257,6 +285,8 @@ def test_the_policy_node_subscribes_to_exactly_its_inputs_topics(tmp_path: Path,
 
     assert ros.spin_until(subscribed, START_TIMEOUT), procs.output(node)
     assert set(topics) - {"/clock", "/parameter_events"} == INPUT_TOPICS[inputs], topics
+    published = dict(ros.node.get_publisher_names_and_types_by_node("orbit_policy", "/"))
+    assert "/policy/cmd_vel" in published and "/cmd_vel" not in published  # the shield's input
     code, out = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, out
 
@@ -435,7 +465,7 @@ def test_policy_failsafe_then_sigint_shutdown(procs, ros, checkpoint: Path) -> N
     a final zero Twist."""
     period = 0.2
     node = procs.node("orbit_policy.node", "-p", f"checkpoint:={checkpoint}",
-                      "-p", f"frame_period:={period}")
+                      "-p", f"frame_period:={period}", "-p", "cmd_vel_topic:=/cmd_vel")
     pub = ros.node.create_publisher(Image, "/camera/image_raw", TOPICS["image"].qos)
     cmds = record(ros, Twist, "/cmd_vel", TOPICS["cmd_vel"].qos)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0 and
@@ -599,8 +629,8 @@ def test_sigterm_shutdown_of_a_flying_teacher_sends_a_final_zero(procs, ros) -> 
 
 
 def test_teacher_resends_its_answer_to_a_step_published_again(procs, ros) -> None:
-    """A lockstep re-publication gets the first answer again, without a second solve: the
-    first one may have gone out before the consumer's subscription had matched."""
+    """A lockstep re-publication gets the first answer again, without a second solve, unless
+    it is the first since an acknowledged answer (see republish_twice)."""
     gt = OrbitEnv("paper").reset(seed=0)[1]["ground_truth"]
     step = [("obstacles", codecs.encode_obstacles(np.zeros((0, 7)), gt.spheres, 0)),
             ("odom", codecs.encode_odom(gt.q, gt.yaw, gt.a_prev, 0)),
@@ -615,11 +645,12 @@ def test_teacher_resends_its_answer_to_a_step_published_again(procs, ros) -> Non
                           and ros.node.count_publishers("/teacher/stats") > 0,
                           START_TIMEOUT), procs.output(teacher)
     ros.spin_for(1.0)
-    for n in range(2):
+
+    def publish() -> None:
         for role, msg in step:
             pubs[role].publish(msg)
-        assert ros.spin_until(lambda n=n: len(answers) > n, 15.0), procs.output(teacher)
-    ros.spin_for(0.5)
+
+    republish_twice(ros, publish, answers, lambda: procs.output(teacher))
     assert [codecs.stamp_ns(m) for _, m in answers] == [0, 0]
     np.testing.assert_array_equal(codecs.decode_twist_stamped(answers[0][1]),
                                   codecs.decode_twist_stamped(answers[1][1]))
