@@ -154,6 +154,8 @@ class ActorTrainer(Trainer):
         self.deaths = [0] * n
         """Restarts of each actor seen (a chunk from a new actor process)."""
         self.dropped_episodes = self.dropped_steps = 0
+        self.restarts_before = 0
+        """Actor restarts of the run before this session (its actors start afresh)."""
         self._received = 0
         self.teacher_fallbacks = 0
         self._turn = 0
@@ -288,8 +290,19 @@ class ActorTrainer(Trainer):
         row = self.episode_row(chunk.stats, losses, elapsed, update_s, self.teacher_fallbacks)
         row["steps_per_s"] = received / elapsed  # every actor's steps, not this episode's
         row.update(dropped_episodes=self.dropped_episodes, dropped_steps=self.dropped_steps,
-                   actor_restarts=sum(self.deaths))
+                   actor_restarts=self.restarts_before + sum(self.deaths))
         return row
+
+    def counters(self) -> dict[str, Any]:
+        return {**super().counters(), "dropped_episodes": self.dropped_episodes,
+                "dropped_steps": self.dropped_steps,
+                "actor_restarts": self.restarts_before + sum(self.deaths)}
+
+    def restore_counters(self, state: dict[str, Any]) -> None:
+        super().restore_counters(state)
+        self.dropped_episodes = int(state.get("dropped_episodes", 0))
+        self.dropped_steps = int(state.get("dropped_steps", 0))
+        self.restarts_before = int(state.get("actor_restarts", 0))
 
     def episode_fields(self) -> list[str]:
         return [*super().episode_fields(), *SCALE_KEYS]

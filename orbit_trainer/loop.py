@@ -441,8 +441,7 @@ class Trainer:
             self.env_steps = int(state["env_steps"])
             self.best_score = max(float(state["best_score"]), self.best_file_score())
             self.wall_s = float(state["wall_s"])
-            self.guard.rejected.update(state.get("rejected", {}))  # absent before they were kept
-            self.refused_checkpoints = int(state.get("refused_checkpoints", 0))
+            self.restore_counters(state)
             if state["env_rng"] is not None and self.env is not None:  # None: no local env
                 self.env.np_random.bit_generator.state = state["env_rng"]
             torch.set_rng_state(state["torch_rng"])
@@ -462,9 +461,20 @@ class Trainer:
             self.out, self.agent, buffer, self.scene.to_dict(), self.cfg.seed, {
                 "episode": self.episode, "env_steps": self.env_steps,
                 "best_score": self.best_score, "wall_s": self.wall_s,
-                "rejected": dict(self.guard.rejected),
-                "refused_checkpoints": self.refused_checkpoints,
+                **self.counters(),
                 "env_rng": None if self.env is None else self.env.np_random.bit_generator.state})
+
+    def counters(self) -> dict[str, Any]:
+        """The health counters a checkpoint keeps, so that a resumed run's columns count on
+        instead of restarting at 0."""
+        return {"rejected": dict(self.guard.rejected),
+                "refused_checkpoints": self.refused_checkpoints}
+
+    def restore_counters(self, state: dict[str, Any]) -> None:
+        """:meth:`counters` back from a training state (0 where a state from before they were
+        kept has none)."""
+        self.guard.rejected.update(state.get("rejected", {}))
+        self.refused_checkpoints = int(state.get("refused_checkpoints", 0))
 
     def best_file_score(self) -> float:
         """The evaluation score best.safetensors records (-inf without one): an evaluation

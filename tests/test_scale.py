@@ -116,6 +116,23 @@ def test_two_actors_feed_one_learner_and_the_run_resumes(local_ray, short_scene,
     assert [r["episode"] for r in rows(out / "episodes.csv")] == [str(k) for k in range(1, 7)]
 
 
+def test_a_resumed_learner_keeps_counting_dropped_episodes_and_restarts(short_scene, tmp_path):
+    """The actors' drop and restart counters go into state.pt and come back on a resume (the
+    restarts as a total: each new session's actors count their own deaths from 0)."""
+    pytest.importorskip("ray", reason=NO_RAY)
+    from orbit_trainer.actors import ActorTrainer
+
+    cfg, ddpg, policy = configs(short_scene, tmp_path / "run", 1)
+    first = ActorTrainer(cfg, ddpg, policy, ScaleConfig(actors=2))
+    first.prepare()
+    first.dropped_episodes, first.dropped_steps, first.deaths = 2, 17, [1, 2]
+    first.checkpoint()
+    second = ActorTrainer(cfg, ddpg, policy, ScaleConfig(actors=2))
+    assert second.prepare()
+    assert (second.dropped_episodes, second.dropped_steps) == (2, 17)
+    assert second.deaths == [0, 0] and second.counters()["actor_restarts"] == 3
+
+
 def test_a_killed_actor_is_restarted_and_its_episode_dropped(local_ray, short_scene, tmp_path):
     killed = []
 
