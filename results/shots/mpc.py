@@ -102,7 +102,8 @@ def table(report: dict[str, Any]) -> str:
     lines = [
         "# The MPC teacher on the shot suites (issue 15)", "",
         f"`PYTHONPATH=$PWD python results/shots/mpc.py` on {report['date']} "
-        f"({report['machine']}; other jobs shared the cores, so the times are upper bounds). "
+        f"({report['machine']}, 1-min load average {report['load_average_1min_before']:.2f} "
+        "before the run: above 0 other jobs shared the cores, and the times are upper bounds). "
         "`orbit eval --suite orbit_sim/scenes/shots/<shot> --controller mpc`, every start of "
         "every scene, seed 0. Tracking and distance RMSE over the shot phase (from the first "
         "step within 1 m of q_d); visible share against the calibrated ceiling (the "
@@ -141,10 +142,12 @@ def main() -> None:
     ap.add_argument("--out", default="results/shots")
     out = Path(ap.parse_args().out)
     out.mkdir(parents=True, exist_ok=True)
+    load = os.getloadavg()[0]
     t0 = time.perf_counter()
     suites = {shot: suite(shot) for shot in SHOT_SUITES}
     report = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "machine": f"{platform.platform()}, {len(os.sched_getaffinity(0))} CPUs",
+              "load_average_1min_before": load,
               "ceiling": next(iter(suites.values()))["calibrated_ceiling"],
               "targets": TARGETS, "suites": suites}
     report["figures"] = [str(figure(shot, out)) for shot in SHOT_SUITES]
