@@ -1,6 +1,6 @@
 """Reading the messages a replay transition is made of, without ROS.
 
-Image, Twist, TwistStamped and the reward and step-info DiagnosticArrays: their decoders
+Image, Twist, TwistStamped, Odometry and the reward and step-info DiagnosticArrays: their decoders
 (which validate by attribute access only, so they take rclpy messages, ``mcap_ros2``'s
 decoded ones and the readers' objects alike) and :data:`CDR_READERS`, which read them straight
 from their CDR bytes. Nothing here imports rclpy or a message package, so
@@ -10,8 +10,10 @@ from their CDR bytes. Nothing here imports rclpy or a message package, so
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Callable
+from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 
@@ -35,6 +37,7 @@ from orbit_msgs_py.validate import (
     find_status,
     validate_diagnostic,
     validate_image,
+    validate_odom,
     validate_twist,
     validate_twist_stamped,
 )
@@ -96,6 +99,46 @@ def decode_twist_stamped(msg: Any, frame_id: str | None = BASE_FRAME) -> np.ndar
     return decode_twist(msg.twist)
 
 
+# --- odometry ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OdomState:
+    """A decoded Odometry: position and velocity in ``odom``, yaw and yaw rate about +z."""
+
+    position: np.ndarray
+    yaw: float
+    velocity: np.ndarray
+    yaw_rate: float
+
+
+def quaternion_to_yaw(q: Any) -> float:
+    """Yaw (rotation about +z, in (-pi, pi]) of a quaternion."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def point_array(point: Any) -> np.ndarray:
+    """``(x, y, z)`` of a geometry_msgs/Point as a float64 array."""
+    return np.array([point.x, point.y, point.z], dtype=np.float64)
+
+
+def rotate_z(v: np.ndarray, angle: float) -> np.ndarray:
+    """The 3-vector ``v`` rotated by ``angle`` (rad) about +z."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]], dtype=np.float64)
+
+
+def decode_odom(msg: Any) -> OdomState:
+    """Validate an Odometry and return position, yaw, world-frame velocity and yaw rate (the
+    message's twist is in base_link, as nav_msgs prescribes)."""
+    validate_odom(msg)
+    yaw = quaternion_to_yaw(msg.pose.pose.orientation)
+    t = msg.twist.twist
+    v_body = np.array([t.linear.x, t.linear.y, t.linear.z], dtype=np.float64)
+    return OdomState(position=point_array(msg.pose.pose.position), yaw=yaw,
+                     velocity=rotate_z(v_body, yaw), yaw_rate=float(t.angular.z))
+
+
 # --- reward and step info ---------------------------------------------------------------------
 
 
@@ -138,10 +181,11 @@ def decode_step_info(msg: Any) -> dict[str, bool | int | float | str]:
 _CDR_ENCAPSULATION_SIZE = 4
 _CDR_STRUCTS = {
     encapsulation: (struct.Struct(order + "I"), struct.Struct(order + "iI"),
-                    struct.Struct(order + "3d"))
+                    struct.Struct(order + "3d"), np.dtype(order + "f8"))
     for encapsulation, order in ((b"\x00\x01", "<"), (b"\x00\x00", ">"))
 }
-"""uint32, Time and Vector3 layouts by XCDR1 encapsulation identifier (CDR_LE, CDR_BE)."""
+"""uint32, Time, Vector3 and float64 layouts by XCDR1 encapsulation identifier (CDR_LE,
+CDR_BE)."""
 
 
 class CdrReader:
@@ -151,14 +195,14 @@ class CdrReader:
     raises :class:`MessageError` naming the field and byte offsets.
     """
 
-    __slots__ = ("_data", "_end", "_f64x3", "_pos", "_time", "_u32")
+    __slots__ = ("_data", "_end", "_f64", "_f64x3", "_pos", "_time", "_u32")
 
     def __init__(self, data: bytes | memoryview) -> None:
         data = data if isinstance(data, bytes) else bytes(data)
         structs = _CDR_STRUCTS.get(data[:2])
         if structs is None or len(data) < _CDR_ENCAPSULATION_SIZE:
             raise MessageError(f"not an XCDR1 payload (starts {data[:4].hex() or 'empty'})")
-        self._u32, self._time, self._f64x3 = structs
+        self._u32, self._time, self._f64x3, self._f64 = structs
         self._data = data
         self._end = len(data)
         self._pos = _CDR_ENCAPSULATION_SIZE
@@ -190,6 +234,12 @@ class CdrReader:
         """A geometry_msgs/Vector3."""
         x, y, z = self._f64x3.unpack_from(self._data, self._take(24, 8, "a Vector3"))
         return SimpleNamespace(x=x, y=y, z=z)
+
+    def float64s(self, count: int, what: str) -> np.ndarray:
+        """A ``float64[count]`` (a fixed-size array, or ``count`` consecutive float64 fields)
+        as a read-only view of the payload."""
+        start = self._take(8 * count, 8, what)
+        return np.frombuffer(self._data, self._f64, count, start)
 
     def string(self, what: str = "a string") -> str:
         """A string field; see :meth:`strings`."""
@@ -275,10 +325,26 @@ def diagnostic_array_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
     return SimpleNamespace(header=header, status=status)
 
 
+def odometry_from_cdr(data: bytes | memoryview) -> SimpleNamespace:
+    """The fields of a serialized nav_msgs/Odometry (covariances as read-only views)."""
+    r = CdrReader(data)
+    header, child_frame_id = _cdr_header(r), r.string("child_frame_id")
+    position = r.vector3()
+    x, y, z, w = r.float64s(4, "a Quaternion")
+    pose = SimpleNamespace(position=position, orientation=SimpleNamespace(x=x, y=y, z=z, w=w))
+    pose_covariance = r.float64s(36, "the pose covariance")
+    twist = _cdr_twist(r)
+    return SimpleNamespace(
+        header=header, child_frame_id=child_frame_id,
+        pose=SimpleNamespace(pose=pose, covariance=pose_covariance),
+        twist=SimpleNamespace(twist=twist, covariance=r.float64s(36, "the twist covariance")))
+
+
 CDR_READERS: dict[str, Callable[[bytes | memoryview], SimpleNamespace]] = {
     "sensor_msgs/msg/Image": image_from_cdr,
     "diagnostic_msgs/msg/DiagnosticArray": diagnostic_array_from_cdr,
     "geometry_msgs/msg/Twist": twist_from_cdr,
     "geometry_msgs/msg/TwistStamped": twist_stamped_from_cdr,
+    "nav_msgs/msg/Odometry": odometry_from_cdr,
 }
 """Type name -> reader of its serialized form, for the types replay transitions need."""

@@ -46,7 +46,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from orbit_msgs_py.cdr import (  # noqa: F401 - the ROS-free decoders, re-exported
     CDR_READERS,
     CdrReader,
+    OdomState,
     decode_image,
+    decode_odom,
     decode_reward,
     decode_step_info,
     decode_twist,
@@ -54,8 +56,12 @@ from orbit_msgs_py.cdr import (  # noqa: F401 - the ROS-free decoders, re-export
     decode_yaw_rate,
     diagnostic_array_from_cdr,
     image_from_cdr,
+    odometry_from_cdr,
     parse_value,
+    point_array,
+    quaternion_to_yaw,
     readonly_view,
+    rotate_z,
     stamp_ns,
     time_to_ns,
     twist_from_cdr,
@@ -88,7 +94,6 @@ from orbit_msgs_py.validate import (
     validate_diagnostic,
     validate_float_array,
     validate_marker_array,
-    validate_odom,
     validate_path,
     validate_pose_stamped,
     validate_scan,
@@ -149,11 +154,6 @@ def yaw_to_quaternion(yaw: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
 
 
-def quaternion_to_yaw(q: Any) -> float:
-    """Yaw (rotation about +z, in (-pi, pi]) of a quaternion."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 def _vec(values: Any, n: int, what: str) -> np.ndarray:
     arr = np.asarray(values, dtype=np.float64)
     if arr.shape != (n,):
@@ -169,15 +169,6 @@ def _pose(position: Any, yaw: float) -> Pose:
     pose.position.x, pose.position.y, pose.position.z = (float(c) for c in p)
     pose.orientation = yaw_to_quaternion(yaw)
     return pose
-
-
-def _position(point: Any) -> np.ndarray:
-    return np.array([point.x, point.y, point.z], dtype=np.float64)
-
-
-def _rotate_z(v: np.ndarray, angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]], dtype=np.float64)
 
 
 # --- image ------------------------------------------------------------------------------------
@@ -303,16 +294,6 @@ def decode_transforms(msg: Any) -> list[Transform]:
 # --- odometry and poses -----------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class OdomState:
-    """A decoded Odometry: position and velocity in ``odom``, yaw and yaw rate about +z."""
-
-    position: np.ndarray
-    yaw: float
-    velocity: np.ndarray
-    yaw_rate: float
-
-
 def encode_odom(
     position: np.ndarray,
     yaw: float,
@@ -332,23 +313,9 @@ def encode_odom(
     _header(msg, ns, frame_id)
     msg.child_frame_id = child_frame_id
     msg.pose.pose = _pose(position, yaw)
-    v_body = _rotate_z(_vec(velocity, 3, "velocity"), -float(yaw))
+    v_body = rotate_z(_vec(velocity, 3, "velocity"), -float(yaw))
     msg.twist.twist = encode_twist(v_body, yaw_rate)
     return msg
-
-
-def decode_odom(msg: Any) -> OdomState:
-    """Validate an Odometry and return position, yaw, world-frame velocity and yaw rate."""
-    validate_odom(msg)
-    yaw = quaternion_to_yaw(msg.pose.pose.orientation)
-    t = msg.twist.twist
-    v_body = np.array([t.linear.x, t.linear.y, t.linear.z], dtype=np.float64)
-    return OdomState(
-        position=_position(msg.pose.pose.position),
-        yaw=yaw,
-        velocity=_rotate_z(v_body, yaw),
-        yaw_rate=float(t.angular.z),
-    )
 
 
 def encode_pose_stamped(
@@ -364,7 +331,7 @@ def encode_pose_stamped(
 def decode_pose_stamped(msg: Any, frame_id: str | None = ODOM_FRAME) -> tuple[np.ndarray, float]:
     """``(position, yaw)`` of a PoseStamped."""
     validate_pose_stamped(msg, frame_id)
-    return _position(msg.pose.position), quaternion_to_yaw(msg.pose.orientation)
+    return point_array(msg.pose.position), quaternion_to_yaw(msg.pose.orientation)
 
 
 # --- velocity commands ------------------------------------------------------------------------
@@ -452,7 +419,7 @@ def decode_obstacles(msg: Any, frame_id: str | None = ODOM_FRAME,
     for m in msg.markers:
         if m.action != Marker.ADD:
             continue
-        p = _position(m.pose.position)
+        p = point_array(m.pose.position)
         if m.ns == BOXES_NS:
             half = 0.5 * np.array([m.scale.x, m.scale.y, m.scale.z])
             yaw = quaternion_to_yaw(m.pose.orientation)
@@ -505,7 +472,7 @@ def decode_reference_path(msg: Any, frame_id: str | None = ODOM_FRAME,
     validate_path(msg, frame_id, min_poses)
     poses = list(msg.poses)
     return ReferencePath(
-        positions=np.array([_position(ps.pose.position) for ps in poses]).reshape(-1, 3),
+        positions=np.array([point_array(ps.pose.position) for ps in poses]).reshape(-1, 3),
         yaws=np.array([quaternion_to_yaw(ps.pose.orientation) for ps in poses]),
         stamps_ns=np.array([time_to_ns(ps.header.stamp) for ps in poses], dtype=np.int64),
     )

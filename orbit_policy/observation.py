@@ -102,6 +102,10 @@ def check_observation(obs: Observation, keys: tuple[str, ...], image_size: int =
     return out
 
 
+ODOMETRY_KEYS = ("altitude", "velocity", "heading")
+"""The keys :func:`odometry_keys` gives: those read from ``/odom`` alone."""
+
+
 def odometry_keys(altitude: float, velocity_world: np.ndarray, yaw: float,
                   ) -> dict[str, np.ndarray]:
     """The odometry keys of an observation from the UAV's own state: the world-frame velocity

@@ -3,10 +3,11 @@
 Step k of an episode is stamped ``t_k`` (integer ns, ``t_{k+1} = t_k + step_ns``; see
 ``orbit_msgs_py.names``). Its pieces are the image, the step info (episode, step index k,
 terminated, truncated, and the onboard keys it records: the shot lag and the commanded shot),
-the reward r_k of the transition that led to it (from step 1 on), the teacher's a_MPC for o_k
-and the executed action a_k (the command answering step k; the sim's record of it in the step
-info of step k + 1, when present, replaces a command attributed by arrival order). The
-transition of step k is
+for a policy that takes them the odometry keys of the step's ``/odom``
+(:func:`orbit_policy.observation.odometry_keys`), the reward r_k of the transition that led
+to it (from step 1 on), the teacher's a_MPC for o_k and the executed action a_k (the command
+answering step k; the sim's record of it in the step info of step k + 1, when present,
+replaces a command attributed by arrival order). The transition of step k is
 
     (o_k, a_k, a_MPC_k, r_{k+1}, o_{k+1}, terminated_{k+1}, truncated_{k+1})
 
@@ -30,7 +31,8 @@ the pending steps are dropped (``"restart"``) and assembly starts over.
 a :class:`~orbit_trainer.guard.TransitionGuard` (which rejects and counts corrupt ones); a
 transition marked ``first`` (an episode start, or the step after a gap) opens a new buffer
 episode with its o_k. The observation o_k of a transition is the image with the step info's
-onboard keys (:meth:`StepInfo.observation`).
+onboard keys (:meth:`StepInfo.observation`) and the odometry keys
+(:meth:`StepParts.observation`).
 """
 
 from __future__ import annotations
@@ -123,6 +125,12 @@ class StepParts:
     reward: float | None = None
     mpc_action: np.ndarray | None = None
     action: np.ndarray | None = None
+    odom: dict[str, np.ndarray] | None = None
+    """The odometry keys of the step's ``/odom``."""
+
+    def observation(self) -> dict[str, np.ndarray]:
+        """o_k: the image, the step info's onboard keys and the odometry keys that are in."""
+        return {"image": self.obs, **self.info.observation(), **(self.odom or {})}
 
 
 @dataclass(frozen=True)
@@ -133,7 +141,7 @@ class Transition:
     episode: int
     step: int
     obs: Observation
-    """o_k: the image and the onboard keys of the step info."""
+    """o_k: the image, the onboard keys of the step info and the odometry keys."""
     action: np.ndarray
     mpc_action: np.ndarray
     reward: float
@@ -147,13 +155,15 @@ class Transition:
 class TransitionAssembler:
     """Joins step pieces by stamp into transitions; see the module docstring."""
 
-    def __init__(self, step_ns: int, require_mpc: bool = True,
+    def __init__(self, step_ns: int, require_mpc: bool = True, require_odom: bool = False,
                  max_lag: int = MAX_LAG_STEPS) -> None:
         if step_ns <= 0 or max_lag < 1:
             raise ValueError(f"need step_ns > 0 and max_lag >= 1, got {step_ns}, {max_lag}")
         self.step_ns = int(step_ns)
         self.require_mpc = require_mpc
         """Without it a missing a_MPC is stored as zeros (baseline DDPG ignores it)."""
+        self.require_odom = require_odom
+        """A step waits for its odometry keys (the policy takes them)."""
         self.max_lag = max_lag
         self.max_pending = 4 * max_lag
         self._steps = StampJoin(max_pending=None, restarts_on=(), first_wins=True)
@@ -174,7 +184,8 @@ class TransitionAssembler:
 
     def add(self, ns: int, *, obs: np.ndarray | None = None, info: StepInfo | None = None,
             reward: float | None = None, mpc_action: np.ndarray | None = None,
-            action: np.ndarray | None = None) -> StepParts | None:
+            action: np.ndarray | None = None, odom: dict[str, np.ndarray] | None = None,
+            ) -> StepParts | None:
         """Store the given pieces of step ``ns``; its parts, or None for a resolved stamp."""
         if info is not None and info.step == 0 and ns < self._steps.last:
             self._steps.restart(ns)
@@ -183,7 +194,7 @@ class TransitionAssembler:
         if ns > self._steps.last and self._steps.peek(ns) is None:
             self._newest = max(self._newest, ns)
         if self._steps.add(ns, obs=obs, info=info, reward=reward, mpc_action=mpc_action,
-                           action=action) is None:
+                           action=action, odom=odom) is None:
             return None
         if info is not None and info.action is not None and info.step > 0:
             # the sim's record of the command it executed in the previous step replaces any
@@ -241,7 +252,9 @@ class TransitionAssembler:
             return EPISODE_CUT
         for name, value in (("image", p.obs), ("action", p.action),
                             ("teacher action", p.mpc_action if self.require_mpc else 0),
+                            ("odometry", p.odom if self.require_odom else 0),
                             ("next info", nxt_info), ("next image", nxt and nxt.obs),
+                            ("next odometry", nxt and nxt.odom if self.require_odom else 0),
                             ("reward", nxt and nxt.reward)):
             if value is None:
                 return name
@@ -255,9 +268,8 @@ class TransitionAssembler:
         first = self._chain != p.ns
         self._chain = None if nxt.info.final else nxt.ns
         mpc = p.mpc_action if p.mpc_action is not None else np.zeros_like(p.action)
-        return Transition(p.ns, p.info.episode, p.info.step,
-                          {"image": p.obs, **p.info.observation()}, p.action, mpc, nxt.reward,
-                          {"image": nxt.obs, **nxt.info.observation()}, nxt.info.terminated,
+        return Transition(p.ns, p.info.episode, p.info.step, p.observation(), p.action, mpc,
+                          nxt.reward, nxt.observation(), nxt.info.terminated,
                           nxt.info.truncated, first)
 
 

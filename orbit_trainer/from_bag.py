@@ -1,6 +1,7 @@
 """Replay transitions from recorded runs (``orbit train --from-bag``, ``orbit bench bag``).
 
-Only the five topics a transition is made of are read: the other channels of a recording are
+Only the five topics a transition is made of are read (six for a policy that takes odometry
+keys: ``/odom`` too): the other channels of a recording are
 skipped inside each chunk before anything is parsed (:meth:`BagReader.messages` in file
 order), and the messages are decoded straight from their CDR bytes
 (:data:`orbit_msgs_py.codecs.CDR_READERS`) unless ``decoder="rclpy"`` asks for rclpy's
@@ -21,6 +22,7 @@ from orbit_msgs_py.bag_reader import BagError, BagReader
 from orbit_msgs_py.names import IMAGE_HEIGHT, IMAGE_WIDTH, TOPIC_NAMES, TOPIC_TYPES, absolute_name
 from orbit_msgs_py.validate import MessageError
 from orbit_policy.config import PolicyConfig
+from orbit_policy.observation import ODOMETRY_KEYS, odometry_keys
 from orbit_trainer.assembly import StepInfo, Transition, TransitionAssembler, store
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.guard import TransitionGuard
@@ -31,6 +33,7 @@ IMAGE_TOPIC, STEP_INFO_TOPIC, REWARD_TOPIC, CMD_TOPIC = (
 TRANSITION_TOPICS = {absolute_name(TOPIC_NAMES[role]): TOPIC_TYPES[role]
                      for role in ("image", "step_info", "reward", "teacher_cmd_vel", "cmd_vel")}
 """Topic -> expected type of every piece of a transition."""
+ODOM_TOPIC = absolute_name(TOPIC_NAMES["odom"])
 STEP_TOPICS = (STEP_INFO_TOPIC, IMAGE_TOPIC)
 """The topics that mark a step as seen: ``/cmd_vel`` answers the newest of them."""
 
@@ -46,6 +49,9 @@ def _pieces(topic: str, msg: Any) -> tuple[int, dict[str, Any]]:
         return ns, {"info": StepInfo.from_dict(cdr.decode_step_info(msg))}
     if topic == REWARD_TOPIC:
         return ns, {"reward": cdr.decode_reward(msg)["total"]}
+    if topic == ODOM_TOPIC:
+        odom = cdr.decode_odom(msg)
+        return ns, {"odom": odometry_keys(odom.position[2], odom.velocity, odom.yaw)}
     return ns, {"mpc_action": cdr.decode_twist_stamped(msg)}
 
 
@@ -65,12 +71,14 @@ def _rclpy_reader(type_name: str) -> Callable[[bytes], Any]:
     return deserialize
 
 
-def _readers(reader: BagReader, decoder: Decoder) -> dict[str, Callable[[Any], Any]]:
-    """Topic -> payload reader for the transition topics the bag has; BagError on a topic
-    recorded with another type than the contract's."""
+def _readers(reader: BagReader, decoder: Decoder, odometry: bool,
+             ) -> dict[str, Callable[[Any], Any]]:
+    """Topic -> payload reader for the transition topics the bag has (with ``odometry``,
+    ``/odom`` too); BagError on a topic recorded with another type than the contract's."""
+    topics = {**TRANSITION_TOPICS, **({ODOM_TOPIC: TOPIC_TYPES["odom"]} if odometry else {})}
     readers = {}
     for topic, type_name in reader.topics.items():
-        expected = TRANSITION_TOPICS.get(topic)
+        expected = topics.get(topic)
         if expected is None:
             continue
         if type_name != expected:
@@ -108,10 +116,11 @@ def step_period_ns(reader: BagReader, read: Callable[[Any], Any]) -> int | None:
 
 
 def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder = "cdr",
-                    ) -> tuple[list[Transition], dict[str, int]]:
-    """The replay transitions of recorded runs, joined by stamp.
+                    odometry: bool = False) -> tuple[list[Transition], dict[str, int]]:
+    """The replay transitions of recorded runs, joined by stamp; with ``odometry`` each
+    observation also holds the odometry keys of its step's ``/odom``.
 
-    Image, step info, reward and ``/teacher/cmd_vel`` carry the stamp of their step;
+    Image, step info, reward, ``/teacher/cmd_vel`` and ``/odom`` carry the stamp of their step;
     the action of step k is the sim's record of the command it executed, in the step info
     of step k + 1. Bags without that record fall back to ``/cmd_vel``, which has no stamp
     and, as in the sim, is the action of the newest step whose step info or image was
@@ -130,12 +139,16 @@ def bag_transitions(paths: list[str], require_mpc: bool = True, decoder: Decoder
     for path in paths:
         newest = -1
         with BagReader(path) as reader:
-            readers = _readers(reader, decoder)
+            readers = _readers(reader, decoder, odometry)
             step_ns = (step_period_ns(reader, readers[STEP_INFO_TOPIC])
                        if STEP_INFO_TOPIC in readers else None)
             if step_ns is None:
                 continue
-            assembler = TransitionAssembler(step_ns, require_mpc=require_mpc)
+            if odometry and ODOM_TOPIC not in readers:
+                raise BagError(f"{path}: the policy takes odometry keys and the bag has no "
+                               f"{ODOM_TOPIC}")
+            assembler = TransitionAssembler(step_ns, require_mpc=require_mpc,
+                                            require_odom=odometry)
             for m in reader.messages(topics=list(readers), decode="raw", log_time_order=False):
                 try:
                     ns, pieces = _pieces(m.topic, readers[m.topic](m.message))
@@ -158,9 +171,11 @@ def prefill(buffer: ReplayBuffer, paths: list[str], require_mpc: bool = True,
     """Store the transitions of recorded runs in a replay buffer through ``guard`` (None: one
     with the default policy's velocity box); what was stored, dropped and rejected.
     Every observation must hold the keys the buffer stores (the step infos record the shot
-    lag and the shot), else BagError and nothing is stored."""
+    lag and the shot, ``/odom`` gives the odometry keys), else BagError and nothing is
+    stored."""
     guard = guard or TransitionGuard(PolicyConfig().action_high)
-    transitions, dropped = bag_transitions(paths, require_mpc)
+    odometry = any(k in ODOMETRY_KEYS for k in buffer.keys)
+    transitions, dropped = bag_transitions(paths, require_mpc, odometry=odometry)
     missing = sorted({k for t in transitions for o in (t.obs, t.next_obs)
                       for k in buffer.keys if k not in o})
     if missing:

@@ -1,8 +1,9 @@
 """The trainer node: MPC-distilled DDPG (Algorithm 1) on the topics of the graph.
 
-It subscribes the image, ``/orbit/step_info``, ``/orbit/reward`` and ``/teacher/cmd_vel``.
-Step k (stamp t_k) is acted on once its image, its info, its reward (from step 1 on) and,
-with ``wait_for_teacher`` (default), the teacher's a_MPC_k are in: a_k = mu(o_k) + N_k
+It subscribes the image, ``/orbit/step_info``, ``/orbit/reward``, ``/teacher/cmd_vel`` and,
+for a policy that takes odometry keys, ``/odom``. Step k (stamp t_k) is acted on once its
+image, its info, its reward (from step 1 on), its odometry (if taken) and, with
+``wait_for_teacher`` (default), the teacher's a_MPC_k are in: a_k = mu(o_k) + N_k
 (``DDPGAgent.act``; the OU noise restarts at every step 0) is published on ``/cmd_vel``. A
 terminal step is answered with a zero Twist, on which the lockstep sim starts the next
 episode. Each stamp is acted on once; the image of the stamp answered last, published again
@@ -18,9 +19,9 @@ and updates come in the order of the in-process loop.
 
 Parameters: every DDPGConfig field with its default (``baseline:=true`` sets distill_lambda
 to 0 and stores a missing a_MPC as zeros), ``trunk``, ``recurrent`` and ``inputs`` of
-PolicyConfig (``shot_lag:=true`` is an alias of ``inputs:=[image,shot_lag]``; the keys beside
-the image come from the step info, which records the sim's shot-lag estimate and the shot:
-:data:`NODE_INPUTS`), and
+PolicyConfig (``shot_lag:=true`` is an alias of ``inputs:=[image,shot_lag]``; the shot lag
+and the shot come from the step info, which records the sim's estimate and the command, the
+odometry keys from ``/odom`` as the policy node computes them: :data:`NODE_INPUTS`), and
 ``scene``, ``seed``, ``out``, ``checkpoint_every`` (episodes), ``torch_threads`` and
 ``save_buffer`` of TrainConfig. ``out`` is a run directory of ``orbit train``: config.json
 is checked and written, last.safetensors, state.pt and buffer.npz are written every
@@ -63,6 +64,7 @@ import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs
@@ -79,7 +81,7 @@ from orbit_msgs_py.runtime import (
 from orbit_policy.checkpoint import CheckpointError
 from orbit_policy.config import PolicyConfig
 from orbit_policy.nets import Hidden
-from orbit_policy.observation import IMAGE_ONLY
+from orbit_policy.observation import IMAGE_ONLY, ODOMETRY_KEYS, odometry_keys
 from orbit_sim.scene import SceneError
 from orbit_trainer import assembly
 from orbit_trainer.assembly import StepInfo, StepParts, Transition, TransitionAssembler
@@ -99,23 +101,27 @@ from orbit_trainer.noise import OUNoise
 STATS_TOPIC = "trainer/stats"
 TRAIN_PARAMS = ("scene", "seed", "out", "checkpoint_every", "torch_threads", "save_buffer")
 POLICY_PARAMS = ("trunk", "recurrent")
-NODE_INPUTS = ("image", "shot_lag", "shot")
-"""Observation keys the node can give a policy: the image and what the step info records."""
+NODE_INPUTS = ("image", "shot_lag", "shot", *ODOMETRY_KEYS)
+"""Observation keys the node can give a policy: the image, what the step info records and
+the odometry keys."""
 WARN_THROTTLE_S = 2.0
 WATCH_PERIOD_S = 0.5
-INPUT_ROLES = ("step_info", "reward", "teacher_cmd_vel", "image")
-"""The trainer's subscriptions per graph, in creation order (the image last: the sim's
-start-up barrier counts image subscriptions as "ready")."""
+INPUT_ROLES = ("step_info", "reward", "teacher_cmd_vel", "odom", "image")
+"""The trainer's subscriptions per graph, in creation order (``odom`` only for a policy that
+takes odometry keys; the image last: the sim's start-up barrier counts image subscriptions
+as "ready")."""
 
 
 class GraphLink:
     """One graph the trainer learns from: where its topics are, the assembly of its
     transitions and the state of the step it acts on."""
 
-    def __init__(self, prefix: str, step_ns: int, require_mpc: bool, noise: OUNoise) -> None:
+    def __init__(self, prefix: str, step_ns: int, require_mpc: bool, require_odom: bool,
+                 noise: OUNoise) -> None:
         self.prefix = prefix
         """Prefix of its topic names (``drone1/``), or "" for the node's own topics."""
-        self.assembler = TransitionAssembler(step_ns, require_mpc=require_mpc)
+        self.assembler = TransitionAssembler(step_ns, require_mpc=require_mpc,
+                                             require_odom=require_odom)
         self.noise = noise
         self.hidden: Hidden = None
         self.answer: StepAnswer | None = None
@@ -133,6 +139,7 @@ class TrainerNode(OrbitNode):
     def __init__(self) -> None:
         super().__init__("orbit_trainer")
         self.ddpg, self.train, self.policy = self.configs()
+        self.takes_odometry = any(k in ODOMETRY_KEYS for k in self.policy.inputs)
         self.wait_for_teacher = self.param("wait_for_teacher", True,
                                            "act only once a_MPC of the step is in")
         self.teacher_timeout = self.param("teacher_timeout", 2.0,
@@ -170,8 +177,9 @@ class TrainerNode(OrbitNode):
                                                              self.link_topic(link, "cmd_vel")))
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
         callbacks = {"step_info": self.on_info, "reward": self.on_reward,
-                     "teacher_cmd_vel": self.on_teacher, "image": self.on_image}
-        for role in INPUT_ROLES:
+                     "teacher_cmd_vel": self.on_teacher, "odom": self.on_odom,
+                     "image": self.on_image}
+        for role in (r for r in INPUT_ROLES if r != "odom" or self.takes_odometry):
             for link in self.links:
                 self.contract_subscription(role, functools.partial(callbacks[role], link),
                                            self.link_topic(link, role))
@@ -192,11 +200,11 @@ class TrainerNode(OrbitNode):
         """One link on the node's own topics (``graphs`` 0, acting with the agent's own noise
         process, which a checkpoint saves), else one per namespace, each with its own OU
         noise seeded from the run's seed and the graph's index."""
-        require_mpc = not self.ddpg.baseline
+        require = (not self.ddpg.baseline, self.takes_odometry)
         if graphs == 0:
-            return [GraphLink("", step_ns, require_mpc, self.agent.noise)]
+            return [GraphLink("", step_ns, *require, self.agent.noise)]
         d = self.ddpg
-        return [GraphLink(GRAPH_NAMESPACE.format(i) + "/", step_ns, require_mpc,
+        return [GraphLink(GRAPH_NAMESPACE.format(i) + "/", step_ns, *require,
                           OUNoise(3, d.ou_theta, d.ou_sigma, d.ou_dt,
                                   seed=int(np.random.SeedSequence([self.train.seed, i])
                                            .generate_state(1)[0])))
@@ -219,7 +227,7 @@ class TrainerNode(OrbitNode):
         unknown = [k for k in inputs if k not in NODE_INPUTS]
         if unknown:
             raise NodeStartError(f"inputs {unknown}: the trainer node can only give "
-                                 f"{NODE_INPUTS} (train on odometry keys with `orbit train`)")
+                                 f"{NODE_INPUTS}")
         try:
             return (DDPGConfig(**ddpg), TrainConfig(**self.fields(TrainConfig, TRAIN_PARAMS)),
                     PolicyConfig(**self.fields(PolicyConfig, POLICY_PARAMS),
@@ -262,6 +270,13 @@ class TrainerNode(OrbitNode):
 
     def on_reward(self, link: GraphLink, msg: DiagnosticArray) -> None:
         self.take(link, msg, "reward", lambda m: {"reward": codecs.decode_reward(m)["total"]})
+
+    def on_odom(self, link: GraphLink, msg: Odometry) -> None:
+        def keys(m: Odometry) -> dict[str, Any]:
+            odom = codecs.decode_odom(m)
+            return {"odom": odometry_keys(odom.position[2], odom.velocity, odom.yaw)}
+
+        self.take(link, msg, "odometry", keys)
 
     def on_teacher(self, link: GraphLink, msg: TwistStamped) -> None:
         self.take(link, msg, "teacher action",
@@ -310,7 +325,8 @@ class TrainerNode(OrbitNode):
         if step.info.final:
             link.answer.publish(step.ns, Twist())
             return
-        if step.action is not None or (step.info.step > 0 and step.reward is None):
+        if (step.action is not None or (step.info.step > 0 and step.reward is None)
+                or (self.takes_odometry and step.odom is None)):
             return
         if self.wait_for_teacher and step.mpc_action is None:
             if link.waiting is None or link.waiting[0] != step.ns:
@@ -320,7 +336,7 @@ class TrainerNode(OrbitNode):
             link.noise.reset()
             link.hidden = None
             link.acting_episode = step.info.episode
-        obs = {"image": step.obs, **step.info.observation()}
+        obs = step.observation()
         missing = [k for k in self.policy.inputs if k not in obs]
         if missing:
             self.get_logger().error(

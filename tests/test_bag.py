@@ -54,6 +54,7 @@ from orbit_msgs_py.contract import (
     spec_for_topic,
     step_stamp_ns,
 )
+from orbit_policy.observation import odometry_keys
 from orbit_trainer.from_bag import bag_transitions, step_period_ns
 
 REPO = Path(__file__).resolve().parents[1]
@@ -583,6 +584,11 @@ def cdr_samples() -> list[object]:
         msg = c.encode_twist_stamped(RNG.normal(size=3), 2**31 * 10**9 - 1, yaw_rate=0.5)
         msg.header.frame_id = "f" * n
         out.append(msg)
+        odom = c.encode_odom(RNG.normal(size=3), RNG.uniform(-3, 3), RNG.normal(size=3), 9,
+                             yaw_rate=-0.25, child_frame_id="c" * n)
+        odom.pose.covariance = RNG.normal(size=36)
+        odom.twist.covariance[n] = -7.5
+        out.append(odom)
     return out
 
 
@@ -623,7 +629,8 @@ def test_cdr_readers_reject_truncated_and_corrupt_payloads():
                                                                          height=1, width=2)),
              (c.encode_step_info({"step": 0, "episode": 0}, 9), c.decode_step_info),
              (c.encode_twist(np.ones(3)), c.decode_twist),
-             (c.encode_twist_stamped(np.ones(3), 9), c.decode_twist_stamped)]
+             (c.encode_twist_stamped(np.ones(3), 9), c.decode_twist_stamped),
+             (c.encode_odom(np.ones(3), 0.5, np.ones(3), 9), c.decode_odom)]
     for msg, decode in small:
         data, read = serialize_message(msg), c.CDR_READERS[msg_type_name(type(msg))]
         decode(read(data))
@@ -680,6 +687,32 @@ def test_bag_transitions_equal_the_bag_fields_with_either_decoder(good_bag):
     assert_transitions_match(fast, written, STEP_NS)
     with pytest.raises(ValueError, match="decoder"):
         bag_transitions([str(path)], decoder="mcap")
+
+
+def test_bag_transitions_take_the_odometry_keys_from_odom(good_bag, tmp_path):
+    path, written = good_bag
+    fast, dropped = bag_transitions([str(path)], odometry=True)
+    slow, _ = bag_transitions([str(path)], decoder="rclpy", odometry=True)
+    assert_transitions_equal(slow, fast)
+    assert dropped == {"episode cut": 2, "no next info": 1}  # as without
+    assert_transitions_match(fast, written, STEP_NS)
+    odom = {log_ns - 1000: c.decode_odom(msg) for topic, msg, log_ns in written
+            if topic == TOPICS["odom"].absolute}
+    for t in fast:
+        for obs, ns in ((t.obs, t.ns), (t.next_obs, t.ns + STEP_NS)):
+            o = odom[ns]
+            want = odometry_keys(o.position[2], o.velocity, o.yaw)
+            assert set(want) <= set(obs)
+            for k, v in want.items():
+                np.testing.assert_array_equal(obs[k], v, k)
+    no_odom = tmp_path / "no_odom.mcap"
+    with BagWriter(no_odom) as bag:
+        for topic, msg, log_ns in written:
+            if topic != TOPICS["odom"].absolute:
+                bag.write_msg(topic, msg, log_ns, log_ns - 1000)
+    assert len(bag_transitions([str(no_odom)])[0]) == len(fast)
+    with pytest.raises(BagError, match="no /odom"):
+        bag_transitions([str(no_odom)], odometry=True)
 
 
 def assert_transitions_match(transitions: list, written: list, step_ns: int) -> None:

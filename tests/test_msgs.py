@@ -267,7 +267,7 @@ def test_odom_roundtrip():
     msg = roundtrip(c.encode_odom(pos, yaw, vel, NS, yaw_rate=0.2))
     assert (msg.header.frame_id, msg.child_frame_id) == (ODOM_FRAME, BASE_FRAME)
     body = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
-    np.testing.assert_allclose(body, c._rotate_z(vel, -yaw)[:2])  # twist is in base_link
+    np.testing.assert_allclose(body, c.rotate_z(vel, -yaw)[:2])  # twist is in base_link
     state = c.decode_odom(msg)
     np.testing.assert_array_equal(state.position, pos)
     assert state.yaw == pytest.approx(yaw, abs=1e-12)

@@ -22,6 +22,7 @@ from orbit_msgs_py.contract import REWARD_TERMS, STEP_NS, TOPICS
 from orbit_msgs_py.runtime import STATS_QOS, stats_values
 from orbit_policy.checkpoint import load_policy, load_training_state
 from orbit_policy.config import PolicyConfig
+from orbit_policy.observation import ODOMETRY_KEYS, odometry_keys
 from orbit_trainer.assembly import StepInfo, Transition, TransitionAssembler, store
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import DDPGConfig, TrainConfig
@@ -65,9 +66,9 @@ def run_pieces(episodes: list[tuple[int, str]], offset: int = 0) -> list[Piece]:
     return pieces
 
 
-def assemble(pieces: list[Piece], max_lag: int = 8) -> tuple[list[Transition],
-                                                                TransitionAssembler]:
-    asm = TransitionAssembler(T, max_lag=max_lag)
+def assemble(pieces: list[Piece], max_lag: int = 8, require_odom: bool = False,
+             ) -> tuple[list[Transition], TransitionAssembler]:
+    asm = TransitionAssembler(T, max_lag=max_lag, require_odom=require_odom)
     out: list[Transition] = []
     for ns, piece in pieces:
         asm.add(ns, **piece)
@@ -173,6 +174,31 @@ def test_the_step_info_gives_the_onboard_keys_it_records() -> None:
         StepInfo.from_dict({**info, "shot_radius": 5.0})  # one of three
 
 
+def odometry_of(ns: int) -> dict[str, np.ndarray]:
+    """The odometry keys of a drone at altitude ``ns // T`` (m) heading east at 1 m/s."""
+    return odometry_keys(float(ns // T), np.array([1.0, 0.0, 0.0]), 0.0)
+
+
+def test_the_odometry_keys_join_their_step_and_are_waited_for() -> None:
+    pieces = run_pieces([(5, "truncated"), (3, "terminated")])
+    with_odom = [q for p in pieces for q in (
+        [p, (p[0], {"odom": odometry_of(p[0])})] if "obs" in p[1] else [p])]
+    shuffled = random.Random(1).sample(with_odom, len(with_odom))
+    transitions, asm = assemble(shuffled, max_lag=len(with_odom), require_odom=True)
+    assert not asm.dropped and [key(t) for t in transitions] == [
+        key(t) for t in assemble(pieces)[0]]
+    for t in transitions:
+        assert set(t.obs) == {"image", *ODOMETRY_KEYS} == set(t.next_obs)
+        assert (t.obs["altitude"][0], t.next_obs["altitude"][0]) == (t.ns // T, t.ns // T + 1)
+        np.testing.assert_array_equal(t.obs["heading"], np.float32([1.0, 0.0]))
+    without = [p for p in with_odom if p[1].get("odom") is None or p[0] != 2 * T]
+    transitions, asm = assemble(without, max_lag=4, require_odom=True)
+    # step 2's own transition lacks its odometry, step 1's its next observation's
+    assert asm.dropped == {"no next odometry": 1, "no odometry": 1}
+    assert [t.step for t in transitions] == [0, 3, 4, 0, 1, 2]
+    assert set(assemble(with_odom)[0][0].obs) == {"image", *ODOMETRY_KEYS}  # if they are in
+
+
 def test_stale_and_late_pieces_are_dropped_and_counted() -> None:
     pieces = run_pieces([(12, "truncated")])
     no_action = [p for p in pieces if not (p[0] == 4 * T and "action" in p[1])]
@@ -230,12 +256,16 @@ def by_stamp(ros, msg_type: type, role: str, qos=DEEP_QOS) -> dict[int, object]:
     return out
 
 
+GRAPH_INPUTS = ("image", "shot_lag", "altitude", "velocity", "heading")
+"""The inputs of the graph-trained policy: the step info's shot lag and every odometry key."""
+
+
 def in_process_buffer(scene: Path, out: Path) -> tuple[ReplayBuffer, int]:
     """The buffer and update count of ``orbit train`` after two episodes of the same run."""
     previous = torch.get_num_threads()
     torch.set_num_threads(1)
     trainer = Trainer(TrainConfig(scene=str(scene), out=str(out)), DDPGConfig(**LEARNING),
-                      PolicyConfig(inputs=("image", "shot_lag")))
+                      PolicyConfig(inputs=GRAPH_INPUTS))
     try:
         for _ in range(2):
             trainer.run_episode()
@@ -256,6 +286,7 @@ def test_train_profile_learns_what_the_in_process_loop_learns(tmp_path: Path, pr
     sets = {"sim.scene": scene, "sim.lockstep_settle": 1.0, "teacher.scene": scene,
             "trainer.scene": scene, "trainer.out": out, "trainer.log_period": 1.0,
             "trainer.shot_lag": True,  # the policy also takes the step info's shot lag
+            "trainer.inputs": f"[{','.join(k for k in GRAPH_INPUTS if k != 'shot_lag')}]",
             **{f"trainer.{k}": v for k, v in LEARNING.items()}}
     proc = procs.start("-m", "orbit_cli.launch", "train", "--no-status", "--domain-id",
                        str(ros_domain), "--steps", "200",
@@ -316,6 +347,9 @@ def test_train_profile_learns_what_the_in_process_loop_learns(tmp_path: Path, pr
     np.testing.assert_array_equal(lags, np.float32([info[ns]["shot_lag"] for ns in stamps]))
     np.testing.assert_allclose(lags, ref_lags, rtol=0, atol=1e-5)
     assert np.abs(lags).max() > 0.01  # the lag is not all zeros
+    for k in ODOMETRY_KEYS:  # from /odom, as the policy node computes them
+        np.testing.assert_allclose(buf.obs[k][:n], ref.obs[k][:n], rtol=0, atol=1e-5, err_msg=k)
+    assert np.ptp(buf.obs["altitude"][:n]) > 0.1 and np.ptp(buf.obs["velocity"][:n]) > 0.1
     assert np.mean(buf.obs["image"][:n] != ref.obs["image"][:n]) < 1e-3
 
 
