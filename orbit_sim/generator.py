@@ -23,17 +23,25 @@ import numpy as np
 from orbit_sim.appearance import random_appearance
 from orbit_sim.calibrate import calibrated
 from orbit_sim.scene import (
+    PATH_SAMPLE_M,
     Box,
     OrbitSpec,
     SceneConfig,
+    SubjectConfig,
+    SubjectPath,
     Target,
     _box_point_distance,
     load_scene,
     validate,
 )
+from orbit_sim.subject import SubjectMotion, path_samples
 
 APPEARANCE_STREAM = 17
 """Second seed word of the appearance draws: ``default_rng([seed, APPEARANCE_STREAM])``."""
+SUBJECT_STREAM = 23
+"""Second seed word of the subject's motion: ``default_rng([seed, SUBJECT_STREAM])``."""
+MIN_SEGMENT_M = 4.0
+"""Shortest side of a waypoint polygon (m)."""
 
 
 @dataclass(frozen=True)
@@ -89,18 +97,59 @@ class GeneratorConfig:
     """With ``appearance``: the share of the scenes that get a random look (decided on a stream
     of their own, so the looks drawn do not change with it); the rest keep today's look and
     tracker, as domain randomisation keeps the nominal case in the mix."""
+    moving_share: float = 0.0
+    """Share of the scenes whose subject moves (decided on a stream of its own); 0 keeps every
+    subject still and every draw today's."""
+    walk_share: float = 0.5
+    """Of the moving subjects, the share on a seeded random walk; the rest walk a polygon of
+    waypoints from where they stand."""
+    subject_speed: tuple[float, float] = (0.5, 3.0)
+    """A moving subject's speed (m/s), capped at the UAV's slowest horizontal limit minus
+    ``shot_room`` (2 m/s under the paper's 3 m/s; raise ``velocity_limit`` for runners)."""
+    shot_room: float = 1.0
+    """Horizontal speed (m/s) the velocity limit keeps beyond the subject's, for the shot's
+    own motion (an Orbit's tangential speed, a Fly-by's pass)."""
+    turn_rate: tuple[float, float] = (0.3, 0.5)
+    """A moving subject's turn rate limit (rad/s; the shot suites use 0.4): a walk's turns,
+    and how tightly a polygon's corners are rounded."""
+    waypoints: tuple[int, int] = (3, 5)
+    """Corners of a waypoint polygon, beyond the subject's start."""
+    loop_share: float = 0.5
+    """Share of the waypoint paths that loop back to the start; the rest stop at their last
+    corner (a subject that walks, then stands)."""
+    path_edge: float = 8.0
+    """Least distance of a moving subject's path from the arena's walls (m), so that the shot
+    around it stays inside; its Orbit's radius is drawn up to ``path_edge - edge_margin``. A
+    walk keeps it from the boxes too (``subject.path.margin`` is one distance)."""
+    path_clearance: float = 1.0
+    """Least gap between a waypoint path and the boxes (m, ``subject.path.margin``); a box
+    keeps it plus ``target_clearance`` and its jitter from the whole path when placed."""
+    velocity_limit: tuple[float, float, float] | None = None
+    """The UAV's velocity limit in every draw (m/s per axis); None: the base's. The run's
+    scene and ``policy.action_high`` must have the same (the env's action space)."""
 
     def __post_init__(self) -> None:
+        if self.velocity_limit is not None:
+            object.__setattr__(self, "velocity_limit", tuple(map(float, self.velocity_limit)))
+            if len(self.velocity_limit) != 3 or min(self.velocity_limit) <= 0:
+                raise ValueError(f"velocity_limit must be 3 values > 0, got "
+                                 f"{self.velocity_limit}")
         for name in ("box_half_xy", "box_half_z", "radius", "speed", "start_distance", "starts",
-                     "jitter"):
+                     "jitter", "subject_speed", "turn_rate", "waypoints"):
             object.__setattr__(self, name, tuple(getattr(self, name)))  # a list from JSON
             low, high = getattr(self, name)
             if not 0 <= low <= high:
                 raise ValueError(f"{name} must be a range 0 <= low <= high, got {(low, high)}")
         if self.radius[0] <= 0 or self.starts[0] < 1 or self.max_boxes < 0 or self.tries < 1:
             raise ValueError("radius must be > 0, starts >= 1, max_boxes >= 0 and tries >= 1")
+        if self.subject_speed[0] <= 0 or self.turn_rate[0] <= 0 or self.waypoints[0] < 1:
+            raise ValueError("subject_speed and turn_rate must be > 0, waypoints >= 1")
+        if self.shot_room <= 0 or self.path_clearance < 0:
+            raise ValueError("shot_room must be > 0 and path_clearance >= 0")
+        if self.path_edge - self.edge_margin < self.radius[0]:
+            raise ValueError("path_edge - edge_margin must leave room for the least radius")
         for name in ("near_orbit_share", "approach_share", "orbit_block_share", "jitter_share",
-                     "appearance_share"):
+                     "appearance_share", "moving_share", "walk_share", "loop_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1]")
         if self.near_orbit_share + self.approach_share + self.orbit_block_share > 1.0:
@@ -124,7 +173,65 @@ def _draw_shot(rng: np.random.Generator, cfg: GeneratorConfig, base: SceneConfig
     speed = min(_round(rng.uniform(*cfg.speed)), cap)
     sign = 1.0 if rng.random() < 0.5 else -1.0
     return dataclasses.replace(base.orbit, radius=sign * r, altitude=alt, speed=speed,
-                               center=None)
+                               center=None, shot="orbit", params=())
+
+
+def _draw_motion(rng: np.random.Generator, cfg: GeneratorConfig, base: SceneConfig,
+                 shot: OrbitSpec) -> tuple[np.ndarray, SubjectPath, OrbitSpec]:
+    """A moving subject's start and path, inside the arena shrunk by ``path_edge``, and its
+    Orbit: ``shot`` with the radius redrawn up to ``path_edge - edge_margin`` and the speed
+    capped at what the velocity limit leaves beyond the subject's."""
+    x0, x1, y0, y1, _ = base.arena
+    edge = cfg.path_edge + base.target.radius + 0.05  # 5 cm against the rounding
+    lo, hi = np.array([x0 + edge, y0 + edge]), np.array([x1 - edge, y1 - edge])
+    room = min(base.velocity_limit[:2])
+    speed = min(_round(rng.uniform(*cfg.subject_speed)), _round(room - cfg.shot_room))
+    turn = _round(rng.uniform(*cfg.turn_rate), 3)
+    start = np.round(rng.uniform(lo, hi), 2)
+    if rng.random() < cfg.walk_share:
+        path = SubjectPath(kind="walk", speed=speed, seed=int(rng.integers(2**31)),
+                           heading_deg=_round(rng.uniform(-180.0, 180.0)), turn_rate_max=turn,
+                           margin=cfg.path_edge)
+    else:
+        n = int(rng.integers(cfg.waypoints[0], cfg.waypoints[1] + 1))
+        points = [start]
+        for _ in range(cfg.tries * n):
+            p = np.round(rng.uniform(lo, hi), 2)
+            if np.linalg.norm(p - points[-1]) >= MIN_SEGMENT_M:
+                points.append(p)
+                if len(points) > n:
+                    break
+        loop = bool(rng.random() < cfg.loop_share)
+        path = SubjectPath(kind="waypoints", waypoints=tuple((float(p[0]), float(p[1]))
+                                                             for p in points[1:]),
+                           speed=speed, loop=loop, turn_rate_max=turn,
+                           margin=cfg.path_clearance)
+    r = _round(rng.uniform(cfg.radius[0], min(cfg.radius[1], cfg.path_edge - cfg.edge_margin)))
+    cap = math.floor(100 * min(math.sqrt(base.orbit.accel_max * r), room - speed)) / 100
+    orbit = dataclasses.replace(shot, radius=math.copysign(r, shot.radius),
+                                speed=min(shot.speed, cap))
+    return start, path, orbit
+
+
+def subject_line(scene: SceneConfig) -> tuple[np.ndarray, float]:
+    """Where the scene's moving subject goes (S, 2) and the spacing of those points (m): a
+    waypoint path all along (one lap of a loop), a walk through one episode as it walks in
+    ``scene`` (the walk turns away from boxes by itself)."""
+    path = scene.subject.path
+    if path.kind == "waypoints":
+        points = np.array([scene.target.position, *path.waypoints])
+        return path_samples(points, path.loop, path.speed / path.turn_rate_max,
+                            PATH_SAMPLE_M), PATH_SAMPLE_M
+    motion = SubjectMotion(scene)
+    states = [motion.reset()] + [motion.advance(scene.dt) for _ in range(scene.max_steps)]
+    return np.array([st.position for st in states]), path.speed * scene.dt
+
+
+def footprint_gap(box: Box, xy: np.ndarray) -> np.ndarray:
+    """Planar distance (m) from each point of ``xy`` (S, 2) to the box's footprint (S,)."""
+    out = np.abs(np.asarray(xy, float) - np.asarray(box.center)) - np.asarray(
+        box.half_extents[:2])
+    return np.linalg.norm(np.maximum(out, 0.0), axis=1)
 
 
 def _draw_starts(rng: np.random.Generator, cfg: GeneratorConfig, base: SceneConfig,
@@ -166,8 +273,17 @@ def _rect_gap(box: Box, p: np.ndarray) -> float:
     return _box_point_distance(box, np.array([p[0], p[1], 0.0]), planar=True)
 
 
-def _fits(box: Box, scene: SceneConfig, cfg: GeneratorConfig, jitter: float, kind: str) -> bool:
+def _fits(box: Box, scene: SceneConfig, cfg: GeneratorConfig, jitter: float, kind: str,
+          line: tuple[np.ndarray, float] | None = None) -> bool:
+    """Whether ``box`` (moved by up to ``jitter``) keeps its clearances; from a moving
+    subject's ``line`` (:func:`subject_line`) too: the path's margin plus
+    ``target_clearance``."""
     slack = jitter * math.sqrt(2.0)
+    if line is not None:
+        points, spacing = line
+        need = scene.subject.path.margin + cfg.target_clearance + slack + spacing / 2
+        if footprint_gap(box, points).min() - scene.target.radius < need:
+            return False
     x0, x1, y0, y1, _ = scene.arena
     c = scene.orbit_center
     if not (x0 < box.center[0] < x1 and y0 < box.center[1] < y1):
@@ -221,6 +337,8 @@ def generate_scene(seed: int, cfg: GeneratorConfig | None = None) -> SceneConfig
     """One validated, calibrated scene; the same ``seed`` and ``cfg`` give the same scene."""
     cfg = cfg or GeneratorConfig()
     base = _base(cfg.base)
+    if cfg.velocity_limit is not None:
+        base = dataclasses.replace(base, velocity_limit=cfg.velocity_limit)
     rng = np.random.default_rng(seed)
     shot = _draw_shot(rng, cfg, base)
     x0, x1, y0, y1, _ = base.arena
@@ -231,13 +349,18 @@ def generate_scene(seed: int, cfg: GeneratorConfig | None = None) -> SceneConfig
     start_alt = _round(rng.uniform(band.z_min + cfg.altitude_margin,
                                    band.z_max - cfg.altitude_margin))
     jitter = _round(rng.uniform(*cfg.jitter)) if rng.random() < cfg.jitter_share else 0.0
+    motion = np.random.default_rng([seed, SUBJECT_STREAM])
+    path = None
+    if motion.random() < cfg.moving_share:
+        subject, path, shot = _draw_motion(motion, cfg, base, shot)
     scene = dataclasses.replace(
         base, name=f"gen{seed}", target=Target(position=(float(subject[0]), float(subject[1])),
                                                radius=base.target.radius,
                                                height=base.target.height,
                                                color=base.target.color),
         orbit=shot, starts=_draw_starts(rng, cfg, base, subject), start_altitude=start_alt,
-        boxes=(), jitter=jitter)
+        boxes=(), jitter=jitter, subject=SubjectConfig(path))
+    line = None if path is None else subject_line(scene)
     n = int(rng.integers(0, cfg.max_boxes + 1))
     anywhere = 1.0 - cfg.near_orbit_share - cfg.approach_share - cfg.orbit_block_share
     # "block" last: with a 0 share the draws are those of the generator before it existed
@@ -248,7 +371,7 @@ def generate_scene(seed: int, cfg: GeneratorConfig | None = None) -> SceneConfig
     for kind in kinds:
         for _ in range(cfg.tries):
             box = _draw_box(rng, cfg, scene, str(kind))
-            if _fits(box, scene, cfg, jitter, str(kind)):
+            if _fits(box, scene, cfg, jitter, str(kind), line):
                 boxes.append(box)
                 break
     scene = dataclasses.replace(scene, boxes=tuple(boxes))
