@@ -274,6 +274,7 @@ def cmd_experiment_shots(args: argparse.Namespace) -> int:
     from orbit_trainer.shots import ShotsConfig, run
 
     cfg = ShotsConfig(seeds=tuple(args.seeds), episodes=args.episodes, per_shot=args.per_shot,
+                      scenes=args.scenes, train_config=args.train_config,
                       runs=args.runs or ShotsConfig.runs, out=args.out or ShotsConfig.out,
                       jobs=args.jobs,
                       settings=GeneralConfig(**ddpg_options(args, GeneralConfig)))
@@ -491,7 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --scenes random: a random look per scene too (docs/visual.md)")
     add_shot_arguments(t)
     t.add_argument("--shot", help="shot type of the training episodes (orbit_sim.shots), or "
-                                  "mix: each episode draws one, with its example command")
+                                  "mix: each episode draws one, with its example command "
+                                  "(with --scenes random: a command drawn for the scene)")
     t.add_argument("--teacher-margin", type=float,
                    help="extra clearance (m) the training teacher keeps from the obstacles")
     t.add_argument("--episodes", type=int)
@@ -542,6 +544,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--torch-threads", type=int)
     t.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
     from orbit_trainer.general import GeneralConfig, SuiteCurveConfig
+    from orbit_trainer.shots import ShotsConfig
 
     t.add_argument("--suite-every", type=int, default=SuiteCurveConfig.every, metavar="K",
                    help="fly the dev suite with the current actor every K episodes (and "
@@ -608,10 +611,13 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--suite-every", type=int, default=GeneralConfig.suite_every,
                    help="general: dev-suite evaluation period of the runs (episodes)")
     x.add_argument("--train-config",
-                   help="general: an orbit train --config file every run also takes (e.g. "
-                        "results/general/blocking.yaml, another scene distribution)")
+                   help="general, shots: an orbit train --config file every run also takes "
+                        "(e.g. results/general/blocking.yaml, another scene distribution)")
     x.add_argument("--per-shot", action="store_true",
                    help="shots: one policy per shot and seed instead of one for all shots")
+    x.add_argument("--scenes", choices=["fixed", "random"], default=ShotsConfig.scenes,
+                   help="shots: random trains on the generated distribution (docs/shots.md; "
+                        "give it its own --runs and --out)")
     x.add_argument("--jobs", type=int, default=ExperimentConfig.jobs)
     x.add_argument("--distill-lambda", type=float,
                    help=f"λ of eq. 7 for the distilled runs (paper: "

@@ -211,7 +211,9 @@ class TrainConfig:
     scenes: str = "fixed"
     """``fixed``: every episode in ``scene``; ``random``: a new scene per episode from
     :func:`orbit_sim.generator.generate_scene` (its own shot and jitter, the paper's reward:
-    ``sigma_smooth`` and ``jitter`` apply to ``scene`` only, where the evaluation stays)."""
+    ``sigma_smooth`` and ``jitter`` apply to ``scene`` only, where the evaluation stays);
+    with ``shot`` each generated scene flies that type (or, ``mix``, one drawn per episode)
+    with a command drawn for it (:class:`orbit_sim.shots.base.ShotMix`)."""
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
     """With ``scenes='random'``: the scene distribution (boxes, starts, shots, and with
     ``appearance`` the look); a ``--config`` file sets any field (``train: {generator:
@@ -226,7 +228,8 @@ class TrainConfig:
     """``cw`` or ``ccw``: sets the sign of the (overridden or scene) radius."""
     shot: str | None = None
     """Override of the scene's shot type (:mod:`orbit_sim.shots`), or ``mix``: each episode
-    flies a registered type drawn uniformly, with its example command."""
+    flies a registered type drawn uniformly, with its example command (with
+    ``scenes='random'``: with a command drawn for the episode's scene)."""
     teacher_margin: float = 0.0
     """Extra clearance (m) the training teacher keeps from every obstacle sphere
     (``MPCConfig.sphere_margin``), so that a student's imitation error around its labels
@@ -235,10 +238,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.scenes not in SCENE_MODES:
             raise ValueError(f"scenes must be one of {SCENE_MODES}, got {self.scenes!r}")
-        shot = (self.radius, self.altitude, self.speed, self.direction, self.shot)
+        shot = (self.radius, self.altitude, self.speed, self.direction)
         if self.scenes == "random" and any(v is not None for v in shot):
             raise ValueError("scenes='random' draws each episode's shot: drop the shot "
-                             "overrides (radius, altitude, speed, direction, shot)")
+                             "overrides (radius, altitude, speed, direction)")
         if isinstance(self.generator, dict):  # from JSON / YAML
             object.__setattr__(self, "generator", _from_dict(GeneratorConfig, self.generator))
         if self.scenes != "random" and self.generator != GeneratorConfig():

@@ -228,12 +228,17 @@ def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_s
 
 def collection_env(cfg: TrainConfig, scene: SceneConfig, shots: ShotDeclaration | None = None,
                    ) -> tuple[OrbitEnv, MPCTeacher]:
-    """The training env of a run (``scene`` fixed, or a generated scene per episode; its
-    ``shot_type`` over ``shots``, None: every registered type) and its MPC teacher."""
+    """The training env of a run (``scene`` fixed, or a generated scene per episode, flying
+    its own Orbit or, with ``cfg.shot``, that type or one drawn from the mix, with a command
+    drawn for the scene; its ``shot_type`` over ``shots``, None: every registered type) and
+    its MPC teacher."""
     margin = {"sphere_margin": cfg.teacher_margin}
     if cfg.scenes == "random":
         gen = cfg.generator
-        return (OrbitEnv(scene, scene_sampler=SceneSampler(gen), shots=shots),
+        sampler = SceneSampler(gen)
+        if cfg.shot is not None:
+            sampler = ShotMix(scene, sampler, () if cfg.shot == "mix" else (cfg.shot,))
+        return (OrbitEnv(scene, scene_sampler=sampler, shots=shots),
                 MPCTeacher.for_scene(scene, n_spheres=gen.max_boxes + 1, **margin))
     sampler = ShotMix(scene) if cfg.shot == "mix" else None
     return (OrbitEnv(scene, scene_sampler=sampler, shots=shots),

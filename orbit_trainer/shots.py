@@ -5,7 +5,11 @@ one policy, its episodes drawing the shot type (:class:`orbit_sim.shots.base.Sho
 the shot and the shot type (``shot_type``: which shot, with its parameters) among its
 inputs. With ``per_shot`` there is one run per shot and seed instead (``<shot>/seed<S>``,
 ``orbit train --shot <shot>`` in that shot suite's training scene), the fallback issue 15
-allows when the shared policy fails. Runs start as their own processes
+allows when the shared policy fails. With ``scenes = "random"`` every run trains on the
+generated distribution instead (``orbit train --scenes random``: a generated scene per episode,
+still or moving subject, the shot drawn for it; ``train_config`` may shape it, e.g.
+``train: {generator: {moving_share: 0.7}}``), and the report says per run what it trained on
+(from its config.json). Runs start as their own processes
 (:func:`orbit_trainer.experiment.run_trainings`): a complete run is reused, a partial one
 resumed. The MPC's side of each suite is flown once and cached in the runs directory
 (:func:`orbit_trainer.general.mpc_reference`). The report (``experiment.md``,
@@ -23,8 +27,9 @@ from typing import Any
 
 from orbit_cli.suite import run_suite, write_suite
 from orbit_policy.controller import PolicyController
+from orbit_sim.generator import GeneratorConfig
 from orbit_sim.shot_suite import SHOT_SUITES
-from orbit_trainer.config import RunSpec, integer
+from orbit_trainer.config import SCENE_MODES, RunSpec, integer
 from orbit_trainer.experiment import run_trainings
 from orbit_trainer.general import (
     GeneralConfig,
@@ -33,6 +38,7 @@ from orbit_trainer.general import (
     mpc_reference,
     pending,
 )
+from orbit_trainer.loop import config_changes
 
 MIX = "mix"
 """The variant of one policy for every shot."""
@@ -54,7 +60,17 @@ class ShotsConfig:
     """One run per shot and seed instead of one shared policy per seed."""
     scene: str = "orbit_sim/scenes/shots/orbit/walking.toml"
     """Training scene of the shared policy (its shot drawn from the mix each episode); a
-    per-shot run trains in the scene of the same name in its shot's suite."""
+    per-shot run trains in the scene of the same name in its shot's suite. With ``scenes =
+    "random"`` the runs evaluate there (``orbit train --scene``) and train on generated
+    scenes."""
+    scenes: str = "fixed"
+    """``fixed``: the runs train in their ``scene``; ``random``: on the generated distribution
+    (``orbit train --scenes random``, each episode's shot drawn for its scene). Give it its own
+    ``runs`` and ``out`` (a fixed-scene run directory refuses to resume as another run)."""
+    train_config: str | None = None
+    """An ``orbit train --config`` file every run also takes, under the experiment's own
+    settings (which win): e.g. the generator's fields (``train: {generator: {moving_share:
+    0.7}}``). None: the defaults."""
     settings: GeneralConfig = field(default_factory=GeneralConfig)
     """The runs' inputs, DDPG settings and evaluation and checkpoint periods: those of
     ``orbit experiment general`` unless given (its other fields are not used)."""
@@ -74,6 +90,8 @@ class ShotsConfig:
     def __post_init__(self) -> None:
         integer("episodes", self.episodes, 1)
         integer("jobs", self.jobs, 1)
+        if self.scenes not in SCENE_MODES:
+            raise ValueError(f"scenes must be one of {SCENE_MODES}, got {self.scenes!r}")
 
     def curve(self, shot: str) -> SuiteCurveConfig:
         """How a shot's suite is flown, against the experiment's cached MPC episodes."""
@@ -88,7 +106,9 @@ class ShotsConfig:
     def args(self, variant: str) -> tuple[str, ...]:
         """The ``orbit train`` arguments of a variant's runs (beyond scene, episodes, seed
         and out, which :func:`run_trainings` adds)."""
-        return ("--shot", variant, *self.settings.train_args(self.inputs(variant)))
+        return ("--shot", variant, *self.settings.train_args(self.inputs(variant)),
+                *(("--scenes", "random") if self.scenes == "random" else ()),
+                *(("--config", self.train_config) if self.train_config else ()))
 
     def inputs(self, variant: str) -> tuple[str, ...]:
         """The policy inputs of a variant's runs: the settings', and for the shared policy the
@@ -125,8 +145,20 @@ def evaluate(cfg: ShotsConfig, spec: RunSpec, out: Path) -> dict[str, Any]:
         if shot == "orbit" and "walking" in r["scenes"]:
             suites[shot]["walking_radius_rmse_m"] = r["scenes"]["walking"]["radius_rmse_m"]
     return {"run": name, "variant": spec.name, "seed": spec.seed,
-            "episodes": episodes_done(d), "budget": spec.episodes,
+            "trained_on": trained_on(d), "episodes": episodes_done(d), "budget": spec.episodes,
             "complete": episodes_done(d) >= spec.episodes, "suites": suites}
+
+
+def trained_on(run: Path) -> str:
+    """What a run trained on, from its config.json: its fixed scene, or the generated
+    distribution with the generator fields it changed."""
+    train = json.loads((run / "config.json").read_text())["train"]
+    if train["scenes"] != "random":
+        return f"scene {train['scene']}"
+    default = json.loads(json.dumps(asdict(GeneratorConfig())))
+    changed = [c.removeprefix("generator.") for c in
+               config_changes({"generator": default}, {"generator": train["generator"]})]
+    return "generated scenes (" + ("; ".join(changed) or "default generator") + ")"
 
 
 def met(row: dict[str, Any]) -> dict[str, bool]:
@@ -155,6 +187,8 @@ def render(cfg: ShotsConfig, rows: list[dict[str, Any]]) -> str:
              "directories. Policies fly deterministically from their last checkpoint, without "
              f"a safety filter, on every episode of `{cfg.suites}/<shot>` against the MPC's "
              "episodes (flown once, cached).", "",
+             "## Trained on", "", "| run | training distribution |", "|---|---|",
+             *[f"| {r['run']} | {r['trained_on']} |" for r in rows], "",
              "| run | episodes | suite | ratio to MPC | min scene ratio | collisions | "
              "tracking RMSE (m) | visible |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -11,6 +11,7 @@ the trainer only go through this interface, so a new shot is one new module call
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Protocol
 
@@ -19,7 +20,7 @@ import numpy as np
 from orbit_policy.shot import ShotCommand, ShotDeclaration, register_shot_type, shot_declaration
 from orbit_sim.rewards import orbit_reward
 from orbit_sim.scene import RewardConfig, SceneConfig
-from orbit_sim.subject import SubjectState
+from orbit_sim.subject import SubjectMotion, SubjectState
 
 
 class ShotReference:
@@ -50,7 +51,10 @@ class ShotReference:
 
 
 class Shot(Protocol):
-    """One shot type (a module's singleton, given to :func:`register`)."""
+    """One shot type (a module's singleton, given to :func:`register`). It may also give
+    ``draw(rng, scene) -> ShotCommand``, a random command across its parameters' useful
+    ranges, which the generated distribution flies (:func:`draw_command`; without it, the
+    example)."""
 
     name: ClassVar[str]
     """The type's name in commands, scenes and the CLI (``--shot``)."""
@@ -74,6 +78,34 @@ class Shot(Protocol):
     def example(self, scene: SceneConfig) -> ShotCommand:
         """A command of this type that ``scene`` can fly (what the shot mix draws)."""
         ...
+
+
+def draw_command(shot: Shot, rng: np.random.Generator, scene: SceneConfig) -> ShotCommand:
+    """A command of type ``shot`` for ``scene`` drawn from ``rng``: by the type's optional
+    ``draw(rng, scene)`` (its parameters across their useful ranges), else its example."""
+    draw = getattr(shot, "draw", None)
+    return shot.example(scene) if draw is None else draw(rng, scene)
+
+
+def subject_states(scene: SceneConfig) -> list[SubjectState]:
+    """The subject through one episode of ``scene`` (its boxes as they stand), step by step."""
+    motion = SubjectMotion(scene)
+    return [motion.reset()] + [motion.advance(scene.dt) for _ in range(scene.max_steps)]
+
+
+def stays_inside(cmd: ShotCommand, scene: SceneConfig, margin: float) -> bool:
+    """Whether the reference of ``cmd`` keeps ``margin`` (m) from the arena's walls through a
+    whole episode from every start of ``scene``, the subject moving as it does there."""
+    shot = get_shot(cmd.shot)
+    states = subject_states(scene)
+    x0, x1, y0, y1, _ = scene.arena
+    for start in scene.starts:
+        ref = shot.reference(cmd, scene, np.array([*start, scene.start_altitude]), states[0])
+        q = np.array([ref.position(k * scene.dt, st) for k, st in enumerate(states)])
+        if not ((q[:, 0] >= x0 + margin).all() and (q[:, 0] <= x1 - margin).all()
+                and (q[:, 1] >= y0 + margin).all() and (q[:, 1] <= y1 - margin).all()):
+            return False
+    return True
 
 
 def squared_error_reward(q: np.ndarray, q_d: np.ndarray, cfg: RewardConfig) -> float:
@@ -106,21 +138,50 @@ def get_shot(name: str) -> Shot:
         raise KeyError(f"unknown shot {name!r}; known: {sorted(SHOTS)}") from None
 
 
+MIX_TRIES = 20
+"""Scenes a drawn shot type is tried on before :class:`ShotMix` gives up (RuntimeError)."""
+COMMAND_TRIES = 10
+"""Commands drawn per scene before the next scene is tried."""
+
+
 @dataclass(frozen=True)
 class ShotMix:
-    """A scene sampler (``OrbitEnv(scene_sampler=...)``) flying, each episode, ``scene`` with
-    the example command of a registered shot type drawn uniformly: ``orbit train --shot
-    mix``."""
+    """A scene sampler (``OrbitEnv(scene_sampler=...)``) flying, each episode, a registered
+    shot type drawn uniformly: in ``scene`` with the type's example command (``orbit train
+    --shot mix``), or, with ``sampler``, in a scene drawn from it with a command drawn for it
+    (:func:`draw_command`) that the scene can fly (:meth:`Shot.problem`) and whose reference
+    stays inside the arena (:func:`stays_inside`), redrawn until one does (``--shot mix
+    --scenes random``)."""
 
     scene: SceneConfig
-    """The scene every episode is flown in."""
+    """The scene every episode is flown in (without ``sampler``)."""
+    sampler: Callable[[np.random.Generator], SceneConfig] | None = None
+    """Draws each episode's scene (e.g. :class:`orbit_sim.generator.SceneSampler`); None:
+    ``scene`` every time."""
+    shots: tuple[str, ...] = ()
+    """The types drawn from; empty: every registered one."""
+    edge_margin: float = 0.5
+    """With ``sampler``: least distance (m) of the drawn shot's reference from the walls."""
 
     def __call__(self, rng: np.random.Generator) -> SceneConfig:
-        """The scene with the drawn type's example command."""
-        shot = SHOTS[sorted(SHOTS)[int(rng.integers(len(SHOTS)))]]
-        cmd = shot.example(self.scene)
-        return self.scene.with_shot(cmd.radius, cmd.altitude, cmd.speed, shot=cmd.shot,
-                                    params=cmd.params)
+        """The scene with the drawn type's command."""
+        names = self.shots or tuple(sorted(SHOTS))
+        shot = SHOTS[names[int(rng.integers(len(names)))]]
+        if self.sampler is None:
+            return self._flying(self.scene, shot.example(self.scene))
+        for _ in range(MIX_TRIES):
+            scene = self.sampler(rng)
+            for _ in range(COMMAND_TRIES):
+                cmd = draw_command(shot, rng, scene)
+                if shot.problem(cmd, scene) is None and stays_inside(cmd, scene,
+                                                                     self.edge_margin):
+                    return self._flying(scene, cmd)
+        raise RuntimeError(f"no drawn {shot.name} command fits {MIX_TRIES} drawn scenes")
+
+    @staticmethod
+    def _flying(scene: SceneConfig, cmd: ShotCommand) -> SceneConfig:
+        return scene.with_shot(cmd.radius, cmd.altitude, cmd.speed, shot=cmd.shot,
+                               params=cmd.params)
 
 
 def band_problem(cmd: ShotCommand, scene: SceneConfig) -> str | None:

@@ -28,6 +28,13 @@ from orbit_sim.shots.base import (
 )
 from orbit_sim.subject import SubjectState
 
+DRAW_DISTANCE = (4.0, 7.0)
+"""The distances behind (m) :meth:`Chase.draw` draws from."""
+DRAW_ANGLE_DEG = (-45.0, 45.0)
+"""The turns of the chase point about the subject (deg) it draws from."""
+DRAW_APPROACH = (1.0, 3.0)
+"""The approach speeds (m/s) it draws from."""
+
 
 @dataclass(frozen=True)
 class ChaseReference(ShotReference):
@@ -90,6 +97,13 @@ class Chase:
     def example(self, scene: SceneConfig) -> ShotCommand:
         """5 m behind at the scene's shot altitude, approached at 2 m/s."""
         return ShotCommand(5.0, scene.orbit.altitude, 2.0, self.name)
+
+    def draw(self, rng: np.random.Generator, scene: SceneConfig) -> ShotCommand:
+        """A distance, angle and approach speed drawn uniformly from DRAW_*, at the scene's
+        shot altitude."""
+        return ShotCommand(round(float(rng.uniform(*DRAW_DISTANCE)), 2), scene.orbit.altitude,
+                           round(float(rng.uniform(*DRAW_APPROACH)), 2), self.name,
+                           (("angle_deg", round(float(rng.uniform(*DRAW_ANGLE_DEG)), 1)),))
 
 
 CHASE = register(Chase())

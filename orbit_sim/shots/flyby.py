@@ -28,6 +28,16 @@ from orbit_sim.shots.base import (
 )
 from orbit_sim.subject import SubjectState
 
+DRAW_OFFSET = (3.0, 6.0)
+"""The |lateral offsets| (m) :meth:`Flyby.draw` draws from (either side, 50/50)."""
+DRAW_START = (-10.0, -5.0)
+"""The along-track starts (m, behind the subject) it draws from."""
+DRAW_END = (5.0, 10.0)
+"""The along-track ends (m, ahead of the subject) it draws from."""
+DRAW_SPEED = (0.5, 2.5)
+"""The pass speeds (m/s) it draws from, capped 0.25 m/s below what the velocity limit leaves
+beyond the subject's speed."""
+
 
 @dataclass(frozen=True)
 class FlybyReference(ShotReference):
@@ -93,6 +103,19 @@ class Flyby:
         fast as the subject leaves room for (at most 2 m/s)."""
         room = min(scene.velocity_limit[:2]) - subject_speed(scene)
         return ShotCommand(4.0, scene.orbit.altitude, min(2.0, room - 0.5), self.name)
+
+    def draw(self, rng: np.random.Generator, scene: SceneConfig) -> ShotCommand:
+        """An offset (either side), start, end and pass speed drawn uniformly from DRAW_*, at
+        the scene's shot altitude."""
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        offset = side * round(float(rng.uniform(*DRAW_OFFSET)), 2)
+        start = round(float(rng.uniform(*DRAW_START)), 1)
+        end = round(float(rng.uniform(*DRAW_END)), 1)
+        high = max(min(DRAW_SPEED[1], min(scene.velocity_limit[:2]) - subject_speed(scene)
+                       - 0.25), 0.01)
+        speed = round(float(rng.uniform(min(DRAW_SPEED[0], high), high)), 2)
+        return ShotCommand(offset, scene.orbit.altitude, max(speed, 0.01), self.name,
+                           (("end", end), ("start", start)))
 
 
 FLYBY = register(Flyby())
