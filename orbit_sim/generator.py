@@ -114,6 +114,9 @@ class GeneratorConfig:
     and how tightly a polygon's corners are rounded."""
     waypoints: tuple[int, int] = (3, 5)
     """Corners of a waypoint polygon, beyond the subject's start."""
+    max_corner_deg: float = 100.0
+    """Sharpest turn at a corner of a waypoint polygon (deg): a Chase swings round the
+    subject at every corner, a U-turn would send it across."""
     loop_share: float = 0.5
     """Share of the waypoint paths that loop back to the start; the rest stop at their last
     corner (a subject that walks, then stands)."""
@@ -194,14 +197,8 @@ def _draw_motion(rng: np.random.Generator, cfg: GeneratorConfig, base: SceneConf
                            margin=cfg.path_edge)
     else:
         n = int(rng.integers(cfg.waypoints[0], cfg.waypoints[1] + 1))
-        points = [start]
-        for _ in range(cfg.tries * n):
-            p = np.round(rng.uniform(lo, hi), 2)
-            if np.linalg.norm(p - points[-1]) >= MIN_SEGMENT_M:
-                points.append(p)
-                if len(points) > n:
-                    break
         loop = bool(rng.random() < cfg.loop_share)
+        points, loop = _polygon(rng, cfg, start, lo, hi, n, loop)
         path = SubjectPath(kind="waypoints", waypoints=tuple((float(p[0]), float(p[1]))
                                                              for p in points[1:]),
                            speed=speed, loop=loop, turn_rate_max=turn,
@@ -211,6 +208,44 @@ def _draw_motion(rng: np.random.Generator, cfg: GeneratorConfig, base: SceneConf
     orbit = dataclasses.replace(shot, radius=math.copysign(r, shot.radius),
                                 speed=min(shot.speed, cap))
     return start, path, orbit
+
+
+def corner_turns(points: np.ndarray, loop: bool) -> np.ndarray:
+    """The turn (deg, unsigned) at each corner of the polyline ``points`` (K, 2), and at the
+    closing corners when it loops."""
+    p = np.asarray(points, float)
+    if loop:
+        p = np.vstack([p, p[:2]])
+    seg = np.diff(p, axis=0)
+    heads = np.arctan2(seg[:, 1], seg[:, 0])
+    return np.degrees(np.abs(np.remainder(np.diff(heads) + math.pi, math.tau) - math.pi))
+
+
+def _polygon(rng: np.random.Generator, cfg: GeneratorConfig, start: np.ndarray,
+             lo: np.ndarray, hi: np.ndarray, n: int, loop: bool,
+             ) -> tuple[list[np.ndarray], bool]:
+    """``start`` and ``n`` corners inside [lo, hi], sides of at least MIN_SEGMENT_M, turning
+    by at most ``max_corner_deg``, and whether it loops: when no such polygon (closed, if
+    ``loop``) is drawn in ``cfg.tries``, the longest open one that was."""
+    longest = [start]
+    for _ in range(cfg.tries):
+        points = [start]
+        for _ in range(cfg.tries * n):
+            p = np.round(rng.uniform(lo, hi), 2)
+            if np.linalg.norm(p - points[-1]) >= MIN_SEGMENT_M and (len(points) < 2 or (
+                    corner_turns(np.array([*points[-2:], p]), False) <= cfg.max_corner_deg
+            ).all()):
+                points.append(p)
+                if len(points) > n:
+                    break
+        if len(points) > n and (not loop or (
+                np.linalg.norm(points[-1] - start) >= MIN_SEGMENT_M
+                and (corner_turns(np.array(points), True) <= cfg.max_corner_deg).all())):
+            return points, loop
+        longest = max(longest, points, key=len)
+    if len(longest) < 2:
+        raise RuntimeError("no waypoint fits inside path_edge: check GeneratorConfig.path_edge")
+    return longest, False
 
 
 def subject_line(scene: SceneConfig) -> tuple[np.ndarray, float]:
