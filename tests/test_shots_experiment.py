@@ -45,4 +45,5 @@ def test_a_tiny_shots_experiment_trains_the_mix_and_judges_it_on_every_suite(tmp
         assert (tmp_path / "out" / "experiment" / MIX / "seed0" / shot / "suite.md").exists()
     text = (tmp_path / "out" / "experiment.md").read_text()
     assert "| mix/seed0 | 2 / 2 | chase |" in text
+    assert f"| mix/seed0 | scene {train} |" in text  # what it trained on
     assert run(cfg, train=False)["runs"] == result["runs"]  # rebuilt from the runs, same
