@@ -34,7 +34,7 @@ from orbit_sim.scene import (
     load_scene,
     validate,
 )
-from orbit_sim.subject import SubjectMotion, path_samples
+from orbit_sim.subject import episode_states, path_samples
 
 APPEARANCE_STREAM = 17
 """Second seed word of the appearance draws: ``default_rng([seed, APPEARANCE_STREAM])``."""
@@ -257,9 +257,7 @@ def subject_line(scene: SceneConfig) -> tuple[np.ndarray, float]:
         points = np.array([scene.target.position, *path.waypoints])
         return path_samples(points, path.loop, path.speed / path.turn_rate_max,
                             PATH_SAMPLE_M), PATH_SAMPLE_M
-    motion = SubjectMotion(scene)
-    states = [motion.reset()] + [motion.advance(scene.dt) for _ in range(scene.max_steps)]
-    return np.array([st.position for st in states]), path.speed * scene.dt
+    return np.array([st.position for st in episode_states(scene)]), path.speed * scene.dt
 
 
 def footprint_gap(box: Box, xy: np.ndarray) -> np.ndarray:

@@ -252,3 +252,10 @@ class SubjectMotion:
         if subject_clearance(self.scene, step)[0] < path.margin:
             return SubjectState(st.position, np.zeros(2), heading, rate)
         return SubjectState(step, path.speed * u, heading, rate)
+
+
+def episode_states(scene: SceneConfig) -> list[SubjectState]:
+    """The scene's subject through one episode (its boxes as they stand), step by step: the
+    state at reset, then after each of ``scene.max_steps`` steps."""
+    motion = SubjectMotion(scene)
+    return [motion.reset()] + [motion.advance(scene.dt) for _ in range(scene.max_steps)]

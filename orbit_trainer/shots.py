@@ -189,7 +189,8 @@ def render(cfg: ShotsConfig, rows: list[dict[str, Any]]) -> str:
              "episodes (flown once, cached).", "",
              "## Trained on", "", "| run | training distribution |", "|---|---|",
              *[f"| {r['run']} | {r['trained_on']} |" for r in rows], "",
-             "## On the suites", "", "| run | episodes | suite | ratio to MPC | min scene ratio | collisions | "
+             "## On the suites", "",
+             "| run | episodes | suite | ratio to MPC | min scene ratio | collisions | "
              "tracking RMSE (m) | visible |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for shot, s in r["suites"].items():

@@ -20,7 +20,7 @@ import numpy as np
 from orbit_policy.shot import ShotCommand, ShotDeclaration, register_shot_type, shot_declaration
 from orbit_sim.rewards import orbit_reward
 from orbit_sim.scene import RewardConfig, SceneConfig
-from orbit_sim.subject import SubjectMotion, SubjectState
+from orbit_sim.subject import SubjectState, episode_states
 
 
 class ShotReference:
@@ -87,17 +87,11 @@ def draw_command(shot: Shot, rng: np.random.Generator, scene: SceneConfig) -> Sh
     return shot.example(scene) if draw is None else draw(rng, scene)
 
 
-def subject_states(scene: SceneConfig) -> list[SubjectState]:
-    """The subject through one episode of ``scene`` (its boxes as they stand), step by step."""
-    motion = SubjectMotion(scene)
-    return [motion.reset()] + [motion.advance(scene.dt) for _ in range(scene.max_steps)]
-
-
 def stays_inside(cmd: ShotCommand, scene: SceneConfig, margin: float) -> bool:
     """Whether the reference of ``cmd`` keeps ``margin`` (m) from the arena's walls through a
     whole episode from every start of ``scene``, the subject moving as it does there."""
     shot = get_shot(cmd.shot)
-    states = subject_states(scene)
+    states = episode_states(scene)
     x0, x1, y0, y1, _ = scene.arena
     for start in scene.starts:
         ref = shot.reference(cmd, scene, np.array([*start, scene.start_altitude]), states[0])

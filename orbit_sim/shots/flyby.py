@@ -114,7 +114,7 @@ class Flyby:
         high = max(min(DRAW_SPEED[1], min(scene.velocity_limit[:2]) - subject_speed(scene)
                        - 0.25), 0.01)
         speed = round(float(rng.uniform(min(DRAW_SPEED[0], high), high)), 2)
-        return ShotCommand(offset, scene.orbit.altitude, max(speed, 0.01), self.name,
+        return ShotCommand(offset, scene.orbit.altitude, speed, self.name,
                            (("end", end), ("start", start)))
 
 
