@@ -1,15 +1,16 @@
-"""results/shots/generated_mpc.{json,md}: the MPC teacher on the generated moving-subject shots.
+"""results/shots/generated_mpc.{json,md}: the MPC teacher on the generated shots.
 
-    PYTHONPATH=$PWD python results/shots/generated_mpc.py [--scenes 20] [--moving-share 1.0]
+    PYTHONPATH=$PWD python results/shots/generated_mpc.py [--scenes 20] [--moving-share 1 0]
 
-For each shot type, draws ``--scenes`` episodes the way ``orbit train --shot <shot> --scenes
-random`` does (``collection_env``: a generated scene, here with every subject moving, and a
-command drawn for it by :class:`orbit_sim.shots.base.ShotMix`), and flies the run's training
-teacher (one MPC for every draw, ``n_spheres = max_boxes + 1``) from the scene's first start,
-box jitter as in training. Tabulates per shot the collisions, early ends (a collision or
-leaving the arena), MPC fallbacks (a solve that failed: the shifted plan or hover flown),
-mean reward, tracking RMSE over the shot
-phase, visible share and least clearance; per episode the subject and the command.
+For each moving share (default: every subject moving, then every subject still) and shot
+type, draws ``--scenes`` episodes the way ``orbit train --shot <shot> --scenes random`` does
+(``collection_env``: a generated scene and a command drawn for it by
+:class:`orbit_sim.shots.base.ShotMix`), and flies the run's training teacher (one MPC for
+every draw, ``n_spheres = max_boxes + 1``) from the scene's first start, box jitter as in
+training. Tabulates per shot the collisions, early ends (a collision or leaving the arena),
+MPC fallbacks (a solve that failed: the shifted plan or hover flown), mean reward, tracking
+RMSE over the shot phase, visible share and least clearance; per episode the subject and the
+command.
 """
 
 from __future__ import annotations
@@ -81,56 +82,57 @@ def fly(shot: str, gen: GeneratorConfig, n: int) -> dict[str, Any]:
 
 
 def table(report: dict[str, Any]) -> str:
-    """The Markdown page."""
-    gen = report["generator"]
+    """The Markdown page: per moving share, the summary, then every episode."""
     lines = [
-        "# The MPC teacher on generated moving-subject shots", "",
+        "# The MPC teacher on generated shots, moving and still subjects", "",
         f"`PYTHONPATH=$PWD python results/shots/generated_mpc.py` on {report['date']} "
-        f"({report['machine']}, {report['wall_s'] / 60:.1f} min). Per shot type "
-        f"{report['scenes']} episodes drawn as `orbit train --shot <shot> --scenes random` "
-        f"draws them (a generated scene with moving_share {gen['moving_share']:g}, a command "
-        "drawn for it), flown by the training teacher from the scene's first start with the "
-        "box jitter of training. Mean reward per step; tracking RMSE over the shot phase "
-        "(mean over the episodes); an early end is a collision or leaving the arena.", "",
-        "| shot | episodes | collisions | early ends | MPC fallbacks / steps | "
-        "mean reward | worst episode | tracking RMSE (m) | visible | min clearance (m) |",
-        "|---|---|---|---|---|---|---|---|---|---|"]
-    for shot, r in report["shots"].items():
-        lines.append(
-            f"| {shot} | {len(r['episodes'])} | {r['collisions']} | {r['early_ends']} | "
-            f"{r['mpc_fallbacks']} / {r['steps']} | {r['mean_reward']:+.3f} | "
-            f"{r['min_mean_reward']:+.3f} | "
-            f"{'-' if r['tracking_rmse_m'] is None else format(r['tracking_rmse_m'], '.2f')} "
-            f"| {r['visible_share']:.2f} | {r['min_clearance_m']:.2f} |")
-    lines += ["", "Per episode:", "",
-              "| shot | scene | subject | command (radius, altitude, speed, params) | boxes | "
-              "jitter | mean reward | collisions | tracking RMSE (m) |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for shot, r in report["shots"].items():
-        for e in r["episodes"]:
-            rad, alt, speed, params = e["command"]
-            extra = "".join(f", {k} {v:g}" for k, v in params.items())
-            rmse = "-" if e["tracking_rmse_m"] is None else f"{e['tracking_rmse_m']:.2f}"
-            lines.append(f"| {shot} | {e['scene']} | {e['subject']} | {rad:g}, {alt:g}, "
-                         f"{speed:g}{extra} | {e['boxes']} | {e['jitter']:g} | "
-                         f"{e['mean_reward']:+.3f} | {e['collisions']} | {rmse} |")
+        f"({report['machine']}, {report['wall_s'] / 60:.1f} min). Per moving share and shot "
+        f"type {report['scenes']} episodes drawn as `orbit train --shot <shot> --scenes random` "
+        "draws them (a generated scene, `GeneratorConfig(moving_share=...)`, and a command drawn "
+        "for it), flown by the training teacher from the scene's first start with the box "
+        "jitter of training. Mean reward per step; tracking RMSE over the shot phase (mean over "
+        "the episodes); an early end is a collision or leaving the arena."]
+    for share, shots in report["shares"].items():
+        lines += ["", f"## moving_share {share}", "",
+                  "| shot | episodes | collisions | early ends | MPC fallbacks / steps | "
+                  "mean reward | worst episode | tracking RMSE (m) | visible | "
+                  "min clearance (m) |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for shot, r in shots.items():
+            rmse = "-" if r["tracking_rmse_m"] is None else f"{r['tracking_rmse_m']:.2f}"
+            lines.append(
+                f"| {shot} | {len(r['episodes'])} | {r['collisions']} | {r['early_ends']} | "
+                f"{r['mpc_fallbacks']} / {r['steps']} | {r['mean_reward']:+.3f} | "
+                f"{r['min_mean_reward']:+.3f} | {rmse} | {r['visible_share']:.2f} | "
+                f"{r['min_clearance_m']:.2f} |")
+        lines += ["", "Per episode:", "",
+                  "| shot | scene | subject | command (radius, altitude, speed, params) | "
+                  "boxes | jitter | mean reward | collisions | tracking RMSE (m) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for shot, r in shots.items():
+            for e in r["episodes"]:
+                rad, alt, speed, params = e["command"]
+                extra = "".join(f", {k} {v:g}" for k, v in params.items())
+                rmse = "-" if e["tracking_rmse_m"] is None else f"{e['tracking_rmse_m']:.2f}"
+                lines.append(f"| {shot} | {e['scene']} | {e['subject']} | {rad:g}, {alt:g}, "
+                             f"{speed:g}{extra} | {e['boxes']} | {e['jitter']:g} | "
+                             f"{e['mean_reward']:+.3f} | {e['collisions']} | {rmse} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     """Measure and write generated_mpc.json and generated_mpc.md."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, default=20, help="episodes per shot type")
-    ap.add_argument("--moving-share", type=float, default=1.0)
+    ap.add_argument("--scenes", type=int, default=20, help="episodes per shot type and share")
+    ap.add_argument("--moving-share", type=float, nargs="+", default=[1.0, 0.0])
     ap.add_argument("--out", default="results/shots")
     args = ap.parse_args()
-    gen = GeneratorConfig(moving_share=args.moving_share)
     t0 = time.perf_counter()
-    shots = {shot: fly(shot, gen, args.scenes) for shot in SHOT_SUITES}
+    shares = {f"{share:g}": {shot: fly(shot, GeneratorConfig(moving_share=share), args.scenes)
+                             for shot in SHOT_SUITES} for share in args.moving_share}
     report = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "machine": f"{platform.platform()}, {len(os.sched_getaffinity(0))} CPUs",
-              "scenes": args.scenes, "generator": dataclasses.asdict(gen), "shots": shots,
-              "wall_s": time.perf_counter() - t0}
+              "scenes": args.scenes, "generator": dataclasses.asdict(GeneratorConfig()),
+              "shares": shares, "wall_s": time.perf_counter() - t0}
     out = Path(args.out)
     (out / "generated_mpc.json").write_text(json.dumps(report, indent=2) + "\n")
     (out / "generated_mpc.md").write_text(table(report))
