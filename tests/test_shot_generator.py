@@ -27,7 +27,7 @@ from orbit_sim.scene import load_scene, scene_to_toml, with_box_offsets
 from orbit_sim.shots import SHOTS, get_shot
 from orbit_sim.shots.base import ShotMix, stays_inside, subject_speed
 from orbit_sim.subject import SubjectMotion
-from orbit_trainer.config import TrainConfig
+from orbit_trainer.config import TrainConfig, build_configs, load_config_file
 from orbit_trainer.loop import collection_env
 from orbit_trainer.shots import MIX, ShotsConfig, trained_on
 
@@ -194,6 +194,14 @@ def test_the_shots_experiment_option_builds_the_random_train_command(tmp_path):
                for s in per_shot.specs())
     with pytest.raises(ValueError, match="scenes"):
         ShotsConfig(scenes="generated")
+
+
+def test_the_committed_moving_config_trains_the_mix_on_moving_subjects():
+    root = Path(__file__).resolve().parents[1]
+    configs = build_configs(load_config_file(root / "results" / "shots" / "moving.yaml"),
+                            {"train": {"shot": MIX}})
+    train = configs["train"]
+    assert train.scenes == "random" and train.generator == GeneratorConfig(moving_share=0.7)
 
 
 def test_the_report_says_what_each_run_trained_on(tmp_path):
