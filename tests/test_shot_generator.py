@@ -8,6 +8,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ from orbit_sim.generator import (
     generate_scene,
     subject_line,
 )
-from orbit_sim.scene import load_scene, scene_to_toml, with_box_offsets
+from orbit_sim.scene import load_scene, scene_from_dict, scene_to_toml, with_box_offsets
 from orbit_sim.shots import SHOTS, get_shot
 from orbit_sim.shots.base import ShotMix, stays_inside, subject_speed
 from orbit_sim.subject import SubjectMotion
@@ -61,6 +62,9 @@ def test_moving_subjects_are_seeded_and_only_their_share_changes():
     for seed, s in enumerate(scenes):  # a still draw is today's
         if s.subject.path is None:
             assert s == generate_scene(seed)
+    for s in moving[:6]:  # orbit scenes generate --config writes it to a file that loads back
+        back = scene_from_dict(tomllib.loads(scene_to_toml(s)))
+        assert dataclasses.replace(back, calibration=s.calibration) == s
 
 
 def _walls_gap(scene, xy: np.ndarray) -> float:
