@@ -183,7 +183,7 @@ def test_one_drawn_moving_chase_is_flown_by_the_teacher_without_collision():
         env.close()
 
 
-def test_the_shots_experiment_option_builds_the_random_train_command(tmp_path):
+def test_the_shots_experiment_option_builds_the_random_train_command():
     fixed = ShotsConfig(seeds=(0,))
     random = ShotsConfig(seeds=(0,), scenes="random", train_config="moving.yaml")
     (spec_f,), (spec_r,) = fixed.specs(), random.specs()
