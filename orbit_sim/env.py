@@ -47,6 +47,7 @@ from orbit_policy.shot import (
     shot_type_size,
     shot_type_vector,
 )
+from orbit_policy.tracker import make_tracker
 from orbit_sim.calibrate import calibrated
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
@@ -56,7 +57,6 @@ from orbit_sim.shots import Shot, ShotReference, get_shot
 from orbit_sim.shots.base import registered_shots
 from orbit_sim.shots.orbit import OrbitReference
 from orbit_sim.subject import SubjectMotion, SubjectState
-from orbit_sim.tracker import make_tracker
 from orbit_sim.world import World
 
 log = logging.getLogger(__name__)
@@ -114,7 +114,7 @@ class OrbitEnv(gym.Env):
         high = np.array(self.scene.velocity_limit, np.float32)
         self.action_space = gym.spaces.Box(-high, high, dtype=np.float32)
         self.world = World(self.scene)
-        self.tracker = make_tracker(self.scene.camera, self.scene.dt)
+        self.tracker = make_tracker(self.scene.camera.tracker_config(self.scene.dt))
         self._use_scene(self.scene)
         self.reference: ShotReference | None = None
         self.shot_type: Shot | None = None
@@ -144,7 +144,8 @@ class OrbitEnv(gym.Env):
             self.world.close()
             self.base_scene = calibrated(scene)
             self.world = World(self.base_scene)
-            self.tracker = make_tracker(self.base_scene.camera, self.base_scene.dt)
+            self.tracker = make_tracker(self.base_scene.camera.tracker_config(
+                self.base_scene.dt))
         self.scene = self.base_scene
         self._offsets = np.zeros((len(self.scene.boxes), 2))
         self.obstacles = Obstacles.from_scene(self.scene)

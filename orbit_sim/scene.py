@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from orbit_policy.tracker import KINDS, TrackerConfig
 from orbit_sim.appearance import SUBJECTS, AppearanceConfig, with_preset
 
 SCENES_DIR = Path(__file__).parent / "scenes"
@@ -161,7 +162,14 @@ class CameraConfig:
     """Fewest orange pixels that count as a detection."""
     tracker: str = "color"
     """Yaw tracker: ``color`` (the orange threshold) or ``appearance`` (initialised from the
-    operator's box around the subject at shot start; :mod:`orbit_sim.appearance_tracker`)."""
+    operator's box around the subject at shot start; :mod:`orbit_policy.appearance_tracker`)."""
+
+    def tracker_config(self, dt: float) -> TrackerConfig:
+        """The onboard tracker's config of this camera, one image every ``dt`` seconds."""
+        return TrackerConfig(kind=self.tracker, image_size=self.size, fov_deg=self.fov_deg,
+                             yaw_gain=self.yaw_gain, yaw_rate_max=self.yaw_rate_max,
+                             lost_hold_steps=self.lost_hold_steps, scan_rate=self.scan_rate,
+                             min_blob_px=self.min_blob_px, frame_period=dt)
 
 
 @dataclass(frozen=True)
@@ -442,7 +450,7 @@ def _check_fields(scene: SceneConfig) -> None:
     _check(0 < c.fov_deg < 180, "camera.fov_deg", "lie in (0, 180)", c.fov_deg)
     _check(-90 <= c.pitch_deg <= 90, "camera.pitch_deg", "lie in [-90, 90]", c.pitch_deg)
     _check(c.far > c.near, "camera.far", "be > camera.near", c.far)
-    _check(c.tracker in TRACKERS, "camera.tracker", f"be one of {TRACKERS}", c.tracker)
+    _check(c.tracker in KINDS, "camera.tracker", f"be one of {KINDS}", c.tracker)
     if scene.appearance is not None:
         _check_appearance(scene.appearance)
     _check(r.z_min < r.z_max, "reward.z_max", "be > reward.z_min", r.z_max)
@@ -463,10 +471,6 @@ def _check_fields(scene: SceneConfig) -> None:
                (x, y))
     _check(abs(o.radius) <= MAX_COORD, "orbit.radius",
            f"lie in [-{MAX_COORD:g}, {MAX_COORD:g}] m", o.radius)
-
-
-TRACKERS = ("color", "appearance")
-"""``camera.tracker`` choices."""
 
 
 def _check_appearance(a: AppearanceConfig) -> None:

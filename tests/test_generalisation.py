@@ -254,7 +254,7 @@ def test_orbit_blocking_boxes_cross_the_circle_and_the_teacher_flies_round_them(
 
 
 def test_random_appearance_flies_each_look_with_the_appearance_tracker():
-    from orbit_sim.appearance_tracker import AppearanceTracker
+    from orbit_policy.appearance_tracker import AppearanceTracker
 
     sampler = SceneSampler(GeneratorConfig(appearance=True))
     env = OrbitEnv(load_scene("paper"), scene_sampler=sampler)

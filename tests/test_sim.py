@@ -17,6 +17,7 @@ from gymnasium.utils.env_checker import check_env
 from orbit_mpc.frames import world_to_base
 from orbit_policy.observation import OBSERVATION
 from orbit_policy.shot import ShotCommand, ShotProgress, wrap_angle
+from orbit_policy.tracker import YawTracker
 from orbit_sim.calibrate import fit, sample_areas
 from orbit_sim.env import OrbitEnv
 from orbit_sim.ground_truth import GroundTruth
@@ -40,7 +41,6 @@ from orbit_sim.scene import (
     scene_from_dict,
 )
 from orbit_sim.shots.orbit import OrbitReference
-from orbit_sim.tracker import YawTracker
 from orbit_sim.world import World
 
 
@@ -150,7 +150,7 @@ def test_collision_terminates_with_penalty(scene):
 def test_yaw_tracker_keeps_target_in_frame_during_an_orbit(scene):
     """Teleport the UAV along the reference circle; the heading only sees images."""
     world = World(scene)
-    tracker = YawTracker(scene.camera, scene.dt)
+    tracker = YawTracker(scene.camera.tracker_config(scene.dt))
     start = np.array([*scene.starts[0], scene.orbit.altitude])
     ref = OrbitReference.from_spec(scene.orbit, scene.orbit_center, start)
     yaw = math.atan2(-ref.position(0.0)[1] + scene.target.position[1],
@@ -166,7 +166,7 @@ def test_yaw_tracker_keeps_target_in_frame_during_an_orbit(scene):
 
 
 def test_yaw_tracker_holds_then_scans_when_lost(scene):
-    tracker = YawTracker(scene.camera, scene.dt)
+    tracker = YawTracker(scene.camera.tracker_config(scene.dt))
     empty = np.zeros((84, 84, 3), np.uint8)
     yaws = [0.3]
     for _ in range(scene.camera.lost_hold_steps + 3):

@@ -16,6 +16,8 @@ import torch
 
 from orbit_cli.main import build_parser, main
 from orbit_cli.suite import SuiteConfig, run_suite
+from orbit_policy.appearance_tracker import AppearanceTracker
+from orbit_policy.tracker import TrackerConfig, YawTracker, make_tracker
 from orbit_sim.appearance import (
     BLUE_PERSON,
     PRESETS,
@@ -24,19 +26,16 @@ from orbit_sim.appearance import (
     random_appearance,
     with_preset,
 )
-from orbit_sim.appearance_tracker import AppearanceTracker
 from orbit_sim.env import OrbitEnv
 from orbit_sim.generator import GeneratorConfig, generate_scene
 from orbit_sim.scene import (
     SCENES_DIR,
-    CameraConfig,
     SceneError,
     find_calibration,
     load_scene,
     scene_from_dict,
     scene_to_toml,
 )
-from orbit_sim.tracker import YawTracker, make_tracker
 from orbit_sim.visual_suite import visual_suite
 from orbit_sim.world import World
 from orbit_trainer.augment import PAD, augment, augment_images
@@ -279,7 +278,7 @@ def test_train_cli_takes_augment():
 
 # --- the appearance tracker ---------------------------------------------------------------
 
-CAM = CameraConfig()
+CAM = TrackerConfig()
 
 
 def _frame(rng: np.random.Generator, cx: int | None) -> np.ndarray:
@@ -298,11 +297,11 @@ def _frame(rng: np.random.Generator, cx: int | None) -> np.ndarray:
 
 def test_appearance_tracker_follows_a_moving_non_orange_blob_and_reports_loss():
     rng = np.random.default_rng(0)
-    tracker = make_tracker(dataclasses.replace(CAM, tracker="appearance"), 0.4)
+    tracker = make_tracker(dataclasses.replace(CAM, kind="appearance"))
     assert isinstance(tracker, AppearanceTracker) and tracker.wants_operator_box
     first = _frame(rng, 30)
     tracker.start(first, (28, 30, 5, 26))
-    assert YawTracker(CAM, 0.4).detect(first) is None  # the orange tracker sees nothing
+    assert YawTracker(CAM).detect(first) is None  # the orange tracker sees nothing
     for cx in (30, 33, 36, 40, 44, 48, 52, 48, 44, 40):
         det = tracker.detect(_frame(rng, cx))
         assert det is not None
@@ -321,10 +320,10 @@ def test_appearance_tracker_follows_a_moving_non_orange_blob_and_reports_loss():
 
 
 def test_appearance_tracker_without_an_operator_box_holds_then_scans():
-    tracker = AppearanceTracker(CAM, 0.4)
+    tracker = AppearanceTracker(CAM)
     tracker.start(_frame(np.random.default_rng(1), 40), (0, 0, 0, 0))
     assert tracker.detect(_frame(np.random.default_rng(2), 40)) is None
-    assert make_tracker(CAM, 0.4).__class__ is YawTracker  # the default stays the colour one
+    assert make_tracker(CAM).__class__ is YawTracker  # the default stays the colour one
 
 
 def test_env_starts_the_appearance_tracker_from_the_operator_box(paper):

@@ -2,21 +2,21 @@
 
 At shot start the operator frames the subject (commercial follow modes: a box drawn around it
 on the first image; in the sim the box of the subject's segmentation, see
-:meth:`orbit_sim.world.World.operator_view`). The tracker learns a colour model of that box
-against the rest of the image: pixel counts over 8x8x8 RGB bins inside the box (spread over
-neighbouring bins, for sensor noise) and outside it, whose ratio n_in / (n_in + n_out) is
-P(subject | colour) with the subject's true share of the image as the prior (histogram
-back-projection, as in CamShift), so any colour of subject works and nothing about orange is
-assumed; a colour that the background shows as often as the subject does scores 0.5 or less,
-so noise, blur and look-alike distractors do not pass for it. Each step the back-projection is
-thresholded inside a gate around where the subject was last seen, the pieces are joined by a
-dilation, and the component with the most probability mass near the gate's centre, and not
-more than twice the last box's size, gives the bearing, exactly as the colour tracker's blob
-does. The background model follows the scene (the orbit turns the background behind the
-subject; the whole image counts as background while nothing is found); the subject model
-moves slowly from the operator's. No component of ``min_blob_px`` pixels means lost: hold,
-then scan, with the gate opened to the whole image, as :class:`orbit_sim.tracker.YawTracker`
-does.
+:meth:`orbit_sim.world.World.operator_view`; on a drone the tracker node's ``operator_box``).
+The tracker learns a colour model of that box against the rest of the image: pixel counts over
+8x8x8 RGB bins inside the box (spread over neighbouring bins, for sensor noise) and outside
+it, whose ratio n_in / (n_in + n_out) is P(subject | colour) with the subject's true share of
+the image as the prior (histogram back-projection, as in CamShift), so any colour of subject
+works and nothing about orange is assumed; a colour that the background shows as often as the
+subject does scores 0.5 or less, so noise, blur and look-alike distractors do not pass for it.
+Each step the back-projection is thresholded inside a gate around where the subject was last
+seen, the pieces are joined by a dilation, and the component with the most probability mass
+near the gate's centre, and not more than twice the last box's size, gives the bearing,
+exactly as the colour tracker's blob does. The background model follows the scene (the orbit
+turns the background behind the subject; the whole image counts as background while nothing is
+found); the subject model moves slowly from the operator's. No component of ``min_blob_px``
+pixels means lost: hold, then scan, with the gate opened to the whole image, as
+:class:`orbit_policy.tracker.YawTracker` does. Onboard: numpy and OpenCV only.
 """
 
 from __future__ import annotations
@@ -26,8 +26,7 @@ import math
 import cv2
 import numpy as np
 
-from orbit_sim.scene import CameraConfig
-from orbit_sim.tracker import Detection, YawTracker
+from orbit_policy.tracker import Detection, TrackerConfig, YawTracker
 
 BINS = 8
 """Histogram bins per RGB channel."""
@@ -72,11 +71,11 @@ class AppearanceTracker(YawTracker):
 
     wants_operator_box = True
 
-    def __init__(self, cam: CameraConfig, dt: float) -> None:
-        super().__init__(cam, dt)
+    def __init__(self, cfg: TrackerConfig) -> None:
+        super().__init__(cfg)
         self._fg: np.ndarray | None = None
         self._bg = np.zeros(BINS**3)
-        self._box = (0, 0, cam.size, cam.size)
+        self._box = (0, 0, cfg.image_size, cfg.image_size)
         self.score = 0.0
         """Probability mass of the last detection near the gate's centre (0: lost)."""
 
@@ -84,7 +83,7 @@ class AppearanceTracker(YawTracker):
         """Forget the track and the model (new episode: the operator frames again)."""
         super().reset()
         self._fg = None
-        self._box = (0, 0, self.cam.size, self.cam.size)
+        self._box = (0, 0, self.cfg.image_size, self.cfg.image_size)
         self.score = 0.0
 
     def start(self, rgb: np.ndarray, box: tuple[int, int, int, int]) -> None:
@@ -135,7 +134,7 @@ class AppearanceTracker(YawTracker):
         for k in range(1, n):  # component 0 is the rest of the image
             member = (labels == k) & on
             pixels = int(member.sum())
-            if pixels < self.cam.min_blob_px:
+            if pixels < self.cfg.min_blob_px:
                 continue
             _, _, kw, kh = cv2.boundingRect(member.view(np.uint8))
             if kw > GROWTH * w + 4 or kh > GROWTH * h + 4:
