@@ -202,6 +202,7 @@ TOPICS: dict[str, TopicSpec] = {
         ("cmd_vel", Twist, RELIABLE_QOS),
         ("policy_cmd_vel", Twist, RELIABLE_QOS),
         ("teacher_cmd_vel", TwistStamped, RELIABLE_QOS),
+        ("tracker_yaw_rate", TwistStamped, RELIABLE_QOS),
         ("reward", DiagnosticArray, RELIABLE_QOS),
         ("step_info", DiagnosticArray, RELIABLE_QOS),
         ("shot_command", DiagnosticArray, LATCHED_QOS),

@@ -82,9 +82,10 @@ WARN_THROTTLE_S = 2.0
 DIAGNOSTICS_PERIOD_S = 1.0
 """Shortest interval between two ``/diagnostics`` reports of a node (diagnostic_updater's)."""
 HEALTH_COUNTERS = ("bad_msgs", "bad_cmds", "stale_steps", "dropped_steps", "late_pieces",
-                   "failsafes", "fallbacks", "stale", "duplicate_cmds")
+                   "failsafes", "fallbacks", "stale", "duplicate_cmds", "lost_images")
 """Statistics counters whose growth makes a node's ``/diagnostics`` status WARN: dropped
-malformed messages, stale inputs, fallbacks, the sim's held copies of late answers."""
+malformed messages, stale inputs, fallbacks, the sim's held copies of late answers, images in
+which the yaw tracker did not find the subject."""
 EXECUTOR_ENV = "ORBIT_EXECUTOR"
 EXECUTORS = ("events", "single")
 
@@ -126,17 +127,19 @@ class OrbitNode(Node):
         """Declare a parameter and return its value, coerced to the type of ``default``.
 
         Float parameters accept integers (``-p stale_timeout:=1``); a ``None`` default makes an
-        optional parameter of any type (None while unset). A value that cannot be coerced
-        raises :class:`NodeStartError` naming the parameter. The parameter is read-only (rclpy
-        refuses a set with the reason "parameter is read-only") unless ``dynamic`` says how
-        it applies: then a set at run time is coerced the same way, checked against
+        optional parameter of any type (None while unset), and so does an empty list default
+        (rclpy cannot type an empty list; ``-p name:=[]`` gives None). A value that cannot be
+        coerced raises :class:`NodeStartError` naming the parameter. The parameter is read-only
+        (rclpy refuses a set with the reason "parameter is read-only") unless ``dynamic`` says
+        how it applies: then a set at run time is coerced the same way, checked against
         ``dynamic.low`` (refused with the reason otherwise) and, once rclpy has stored it,
         written to the attribute ``dynamic.attr``, so the node uses it at once.
         """
         numeric = isinstance(default, float) or (
             isinstance(default, (list, tuple)) and any(isinstance(v, float) for v in default))
+        untyped = default is None or (isinstance(default, (list, tuple)) and not default)
         descriptor = ParameterDescriptor(description=description, read_only=dynamic is None,
-                                         dynamic_typing=numeric or default is None)
+                                         dynamic_typing=numeric or untyped)
         value = self.declare_parameter(name, list(default) if isinstance(default, tuple)
                                        else default, descriptor).value
         try:

@@ -80,6 +80,7 @@ from orbit_policy.controller import BACKENDS, load_controller
 from orbit_policy.export import ExportError
 from orbit_policy.observation import odometry_keys, topics_of
 from orbit_policy.shot import (
+    SHOT_STARTS,
     ShotCommand,
     ShotLagJoin,
     declare_shot_types,
@@ -91,7 +92,6 @@ from orbit_policy.shot import (
 
 STATS_TOPIC = "policy/stats"
 WARN_THROTTLE_S = 2.0
-SHOT_STARTS = ("step_info", "first_image")
 
 
 class PolicyNode(OrbitNode):

@@ -26,6 +26,9 @@ def orbit_omega(radius: float, speed: float, accel_max: float) -> float:
     return (-1.0 if radius > 0 else 1.0) * min(speed, math.sqrt(accel_max * r)) / r
 
 
+SHOT_STARTS = ("step_info", "first_image")
+"""When an onboard node starts a shot: at the sim's step 0 (``/orbit/step_info``), or at the
+first image of a stream (a drone; :class:`ShotLagJoin`)."""
 SHOT_TYPES = ("orbit",)
 """The built-in shot types of the command before any is registered (see :data:`SHOT_PARAMS`)."""
 SHOT_PARAMS: dict[str, dict[str, float]] = {"orbit": {}}

@@ -24,6 +24,8 @@ from orbit_policy.shot import wrap_angle
 
 KINDS = ("color", "appearance")
 """Tracker kinds: the orange threshold, or the look learned from the operator's box."""
+STATES = ("tracking", "holding", "scanning")
+"""What the tracker did with the last image: saw the target, held the heading, or scanned."""
 ORANGE_LO = (120, 30, 0)
 """Lower RGB bound of the target's orange, lit or shaded (grey, ground and sky fall outside)."""
 ORANGE_HI = (255, 170, 60)
@@ -155,6 +157,19 @@ class YawTracker:
             return yaw, False
         scan = self._last_sign * min(self.cfg.scan_rate * self.dt, max_turn)
         return wrap_angle(yaw + scan), False
+
+    def command(self, yaw: float, rgb: np.ndarray) -> tuple[float, bool]:
+        """The yaw rate (rad/s) that turns the heading ``yaw`` to :meth:`update`'s over one
+        frame period, and whether it saw the target."""
+        heading, seen = self.update(yaw, rgb)
+        return wrap_angle(heading - yaw) / self.dt, seen
+
+    @property
+    def state(self) -> str:
+        """One of :data:`STATES`, after the last image."""
+        if self.lost_steps == 0:
+            return "tracking"
+        return "holding" if self.lost_steps <= self.cfg.lost_hold_steps else "scanning"
 
 
 def make_tracker(cfg: TrackerConfig) -> YawTracker:

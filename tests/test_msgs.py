@@ -69,6 +69,7 @@ def test_contract_topics_types_and_qos():
         "cmd_vel": "geometry_msgs/msg/Twist",
         "policy/cmd_vel": "geometry_msgs/msg/Twist",
         "teacher/cmd_vel": "geometry_msgs/msg/TwistStamped",
+        "tracker/cmd_yaw_rate": "geometry_msgs/msg/TwistStamped",
         "orbit/reward": "diagnostic_msgs/msg/DiagnosticArray",
         "orbit/step_info": "diagnostic_msgs/msg/DiagnosticArray",
         "orbit/shot": "diagnostic_msgs/msg/DiagnosticArray",

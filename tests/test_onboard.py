@@ -18,7 +18,7 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
-from orbit_cli.launch import blocked_run_code, split_env
+from orbit_cli.launch import blocked_run_code, import_blocker_code, split_env
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import STEP_NS, TOPICS
 from orbit_policy.export import export_policy
@@ -38,6 +38,17 @@ def test_blocker_refuses_simulator_imports() -> None:
     assert "orbit_sim is blocked" in out.stderr
     assert split_env({"ROS_DOMAIN_ID": "3", "PATH": "/bin", "DISPLAY": ":0", "FOO": "1"}) == {
         "ROS_DOMAIN_ID": "3", "PATH": "/bin"}
+
+
+@pytest.mark.parametrize("module", ["orbit_policy.tracker_node", "orbit_policy.bridge_node",
+                                    "orbit_policy.shield_node"])
+def test_the_other_onboard_nodes_import_without_the_simulator(module: str) -> None:
+    """The nodes beside the policy's (the DDS tests run them blocked too: tests/test_tracker.py,
+    tests/test_bridge.py)."""
+    out = subprocess.run([sys.executable, "-c", f"{import_blocker_code()}\nimport {module}"],
+                         capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).parents[1])
+    assert out.returncode == 0, out.stderr
 
 
 @pytest.mark.parametrize(("backend", "shot_lag"), [("torch", False), ("onnx", False),
