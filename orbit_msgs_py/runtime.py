@@ -82,10 +82,11 @@ WARN_THROTTLE_S = 2.0
 DIAGNOSTICS_PERIOD_S = 1.0
 """Shortest interval between two ``/diagnostics`` reports of a node (diagnostic_updater's)."""
 HEALTH_COUNTERS = ("bad_msgs", "bad_cmds", "stale_steps", "dropped_steps", "late_pieces",
-                   "failsafes", "fallbacks", "stale", "duplicate_cmds", "lost_images")
+                   "failsafes", "fallbacks", "stale", "duplicate_cmds", "lost_images",
+                   "stale_yaw")
 """Statistics counters whose growth makes a node's ``/diagnostics`` status WARN: dropped
 malformed messages, stale inputs, fallbacks, the sim's held copies of late answers, images in
-which the yaw tracker did not find the subject."""
+which the yaw tracker did not find the subject, setpoints without a fresh tracker yaw rate."""
 EXECUTOR_ENV = "ORBIT_EXECUTOR"
 EXECUTORS = ("events", "single")
 

@@ -24,11 +24,17 @@ Outputs (``BridgeConfig.output``):
   ArduPilot selects with ``frame_id`` :data:`ARDUPILOT_BODY_FRAME` (``base_link``; ``map``
   would be ENU): the base_link command unrotated.
 
-For ``mavros`` and ``ardupilot`` the angular z is the yaw rate of the camera heading: the
-wrapped difference of the last two odometry headings over the difference of their stamps
-(0 until two headings with increasing stamps are in). The sim's odometry carries no yaw
-rate of its own, and the heading is turned by the image tracker, so this is the rate the
-tracker turned the camera over the last odometry period. Both outputs depend on the
+The angular z comes from ``BridgeConfig.yaw_source``. With ``odom`` (the default, for the sim
+that turns its own camera), for ``mavros`` and ``ardupilot`` it is the yaw rate of the camera
+heading: the wrapped difference of the last two odometry headings over the difference of
+their stamps (0 until two headings with increasing stamps are in; ``twist`` sends 0). The
+sim's odometry carries no yaw rate of its own, and the heading is turned by the sim's image
+tracker, so this is the rate that tracker turned the camera over the last odometry period; on
+a real airframe it is only whatever the airframe already does. With ``tracker`` it is the
+last yaw rate of the onboard tracker node (:mod:`orbit_policy.tracker_node`), for every
+output, while it is fresh: from ``command_timeout`` after it arrived on (before the first one
+too) the yaw rate is 0 while the velocity goes on (the setpoint says ``stale_yaw``), so a dead
+tracker leaves the camera still instead of turning at its last rate. Both outputs depend on the
 heading, so the heading goes stale like the command: a tick sends zero (hold) while the last
 heading arrived more than ``command_timeout`` before the next tick (before the first one too),
 so a dead odometry stream neither rotates the command by a frozen yaw nor keeps the drone
@@ -47,6 +53,8 @@ import numpy as np
 from orbit_policy.shot import wrap_angle
 
 OUTPUTS = ("twist", "mavros", "ardupilot")
+YAW_SOURCES = ("odom", "tracker")
+"""Where the setpoints' yaw rate comes from: the odometry heading's rate, or the tracker node."""
 MAVROS_FRAME = "map"
 """frame_id of the MAVROS setpoints: local ENU, MAVROS's ``local_position`` frame."""
 ARDUPILOT_BODY_FRAME = "base_link"
@@ -74,10 +82,17 @@ class BridgeConfig:
     """Zero velocity goes out no later than this (s) after the last fresh command (or, for
     ``mavros`` and ``ardupilot``, the last odometry heading); keep it below the flight
     stack's own timeout (PX4 ``COM_OF_LOSS_T``, 1 s by default)."""
+    yaw_source: str = "odom"
+    """One of :data:`YAW_SOURCES`: ``odom`` (the heading's rate, the sim that turns its own
+    camera) or ``tracker`` (the tracker node's yaw rate, zero once older than
+    ``command_timeout``)."""
 
     def __post_init__(self) -> None:
         if self.output not in OUTPUTS:
             raise ValueError(f"output must be one of {OUTPUTS}, got {self.output!r}")
+        if self.yaw_source not in YAW_SOURCES:
+            raise ValueError(f"yaw_source must be one of {YAW_SOURCES}, got "
+                             f"{self.yaw_source!r}")
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"rate_hz must be > 0, got {self.rate_hz}")
         if not (math.isfinite(self.command_timeout) and self.command_timeout >= self.period):
@@ -105,6 +120,9 @@ class Setpoint:
     reason: str
     """Why: ``command`` (held), or the zero's cause: ``no command``, ``stale command``, ``no
     heading``, ``stale heading`` (:class:`Bridge`), ``shutdown``."""
+    stale_yaw: bool = False
+    """True when the held command went out with yaw rate 0 because the tracker's is missing or
+    stale (``yaw_source`` tracker)."""
 
 
 def base_to_enu(velocity: np.ndarray, yaw: float) -> np.ndarray:
@@ -132,6 +150,10 @@ class Bridge:
     """Stamp (s) of the last heading."""
     heading_t: float = field(default=-math.inf, init=False)
     """Arrival time (s, the clock of the commands' times) of the last heading."""
+    tracker_rate: float = field(default=0.0, init=False)
+    """The tracker's last yaw rate (rad/s; ``yaw_source`` tracker)."""
+    tracker_t: float = field(default=-math.inf, init=False)
+    """Its arrival time (s)."""
     next_tick: float = field(default=-math.inf, init=False)
     """When the next stream tick is due (s)."""
 
@@ -153,6 +175,12 @@ class Bridge:
             self.yaw_rate = 0.0  # a restarted stream: no rate until the next heading
         self.yaw, self.yaw_stamp, self.heading_t = float(yaw), float(stamp), float(t)
 
+    def on_yaw_rate(self, rate: float, t: float) -> None:
+        """The tracker's yaw rate ``rate`` (rad/s) arrived at ``t``."""
+        if not math.isfinite(rate):
+            raise ValueError(f"yaw rate must be finite, got {rate}")
+        self.tracker_rate, self.tracker_t = float(rate), float(t)
+
     def _fresh(self, arrived: float, t: float) -> bool:
         """Whether what arrived at ``arrived`` will not be older than ``command_timeout``
         when the tick after ``t`` replaces this one."""
@@ -169,14 +197,17 @@ class Bridge:
         frame = FRAME_IDS[output]
         if not self.fresh(t):
             return self.zero("no command" if self.command is None else "stale command")
-        if output == "twist":
-            return Setpoint(self.command.copy(), 0.0, frame, held=True, reason="command")
-        if self.yaw is None:
+        if output != "twist" and self.yaw is None:
             return self.zero("no heading")
-        if not self._fresh(self.heading_t, t):
+        if output != "twist" and not self._fresh(self.heading_t, t):
             return self.zero("stale heading")
         linear = base_to_enu(self.command, self.yaw) if output == "mavros" else self.command.copy()
-        return Setpoint(linear, self.yaw_rate, frame, held=True, reason="command")
+        if self.cfg.yaw_source == "odom":
+            rate = 0.0 if output == "twist" else self.yaw_rate
+            return Setpoint(linear, rate, frame, held=True, reason="command")
+        fresh = self._fresh(self.tracker_t, t)
+        return Setpoint(linear, self.tracker_rate if fresh else 0.0, frame, held=True,
+                        reason="command", stale_yaw=not fresh)
 
     def zero(self, reason: str = "shutdown") -> Setpoint:
         """Zero velocity and yaw rate in the output's frame, sent for ``reason``."""

@@ -10,11 +10,16 @@ on (so also when the policy node or its images die); for ``mavros`` and ``ardupi
 from ``command_timeout`` after the last odometry on (a throttled warning says so). Parameter
 ``output`` picks the message and frame (see :mod:`orbit_policy.bridge`), ``output_topic``
 the topic ('' = the output's default, :data:`orbit_policy.bridge.OUTPUT_TOPICS`:
-``/flight/cmd_vel`` for ``twist``, so it never collides with its input). TwistStamped
+``/flight/cmd_vel`` for ``twist``, so it never collides with its input). Parameter
+``yaw_source`` says where the yaw rate (angular z) comes from: ``odom`` (default) the rate of
+the odometry heading, ``tracker`` the tracker node's ``tracker/cmd_yaw_rate`` (TwistStamped,
+its angular z), zero from ``command_timeout`` after the last one on (counted in
+``stale_yaw``, with a throttled warning) while the velocity goes on. TwistStamped
 setpoints are stamped with the node's clock (sim time under ``use_sim_time``). Malformed
-commands and odometry are logged (throttled, truncated) and dropped; ``bridge/stats`` (every
-second) counts what was sent and dropped: ``sent``, ``zeros``, ``commands``, ``bad_msgs``
-and ``stale``, the zeros sent for a stale heading (its growth makes the node's
+commands, odometry and yaw rates are logged (throttled, truncated) and dropped;
+``bridge/stats`` (every second) counts what was sent and dropped: ``sent``, ``zeros``,
+``commands``, ``bad_msgs``, ``stale``, the zeros sent for a stale heading, and ``stale_yaw``,
+the setpoints sent with yaw rate 0 for a stale tracker (the growth of either makes the node's
 ``/diagnostics`` WARN). On shutdown the node sends a final zero setpoint.
 
 Onboard: imports rclpy, the message packages, orbit_msgs_py, orbit_policy and numpy.
@@ -28,7 +33,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 
 from orbit_msgs_py import codecs
-from orbit_msgs_py.contract import RELIABLE_QOS
+from orbit_msgs_py.contract import BASE_FRAME, RELIABLE_QOS
 from orbit_msgs_py.runtime import (
     WARN_THROTTLE_S,
     NodeStartError,
@@ -39,7 +44,14 @@ from orbit_msgs_py.runtime import (
     wait_for_acks,
 )
 from orbit_msgs_py.validate import MessageError
-from orbit_policy.bridge import OUTPUT_TOPICS, OUTPUTS, Bridge, BridgeConfig, Setpoint
+from orbit_policy.bridge import (
+    OUTPUT_TOPICS,
+    OUTPUTS,
+    YAW_SOURCES,
+    Bridge,
+    BridgeConfig,
+    Setpoint,
+)
 
 STATS_TOPIC = "bridge/stats"
 STATS_PERIOD_S = 1.0
@@ -57,7 +69,9 @@ class BridgeNode(OrbitNode):
                 rate_hz=self.param("rate_hz", d.rate_hz, "setpoint stream rate (Hz)"),
                 command_timeout=self.param("command_timeout", d.command_timeout,
                                            "zero velocity this long after the last fresh "
-                                           "command or odometry (s)"))
+                                           "command or odometry (s)"),
+                yaw_source=self.param("yaw_source", d.yaw_source,
+                                      f"where the yaw rate comes from, one of {YAW_SOURCES}"))
         except ValueError as exc:
             raise NodeStartError(str(exc)) from None
         self.bridge = Bridge(cfg)
@@ -69,9 +83,11 @@ class BridgeNode(OrbitNode):
         self.contract_subscription("cmd_vel", self.on_cmd)
         if self.stamped:
             self.contract_subscription("odom", self.on_odom)
+        if cfg.yaw_source == "tracker":
+            self.contract_subscription("tracker_yaw_rate", self.on_yaw_rate)
         self.steady_timer(cfg.period, self.on_tick)
         self.steady_timer(STATS_PERIOD_S, self.on_stats)
-        self.counts = {"sent": 0, "zeros": 0, "commands": 0, "stale": 0}
+        self.counts = {"sent": 0, "zeros": 0, "commands": 0, "stale": 0, "stale_yaw": 0}
         self.get_logger().info(f"bridge {cfg} -> {self.out_pub.topic_name}")
 
     def on_cmd(self, msg: Twist) -> None:
@@ -91,6 +107,14 @@ class BridgeNode(OrbitNode):
         except (MessageError, ValueError) as exc:
             self.reject("odometry", exc)
 
+    def on_yaw_rate(self, msg: TwistStamped) -> None:
+        """Take the tracker's yaw rate."""
+        try:
+            codecs.decode_twist_stamped(msg, BASE_FRAME)
+            self.bridge.on_yaw_rate(codecs.decode_yaw_rate(msg), time.monotonic())
+        except (MessageError, ValueError) as exc:
+            self.reject("yaw rate", exc)
+
     def on_tick(self) -> None:
         """Send the stream's setpoint of this tick."""
         sp = self.bridge.tick(time.monotonic())
@@ -102,6 +126,10 @@ class BridgeNode(OrbitNode):
         if sp.reason == "stale heading":
             self.counts["stale"] += 1
             self.get_logger().warn("no odometry for command_timeout: sending zero velocity",
+                                   throttle_duration_sec=WARN_THROTTLE_S)
+        if sp.stale_yaw:
+            self.counts["stale_yaw"] += 1
+            self.get_logger().warn("no tracker yaw rate for command_timeout: sending yaw rate 0",
                                    throttle_duration_sec=WARN_THROTTLE_S)
 
     def encode(self, sp: Setpoint) -> Twist | TwistStamped:

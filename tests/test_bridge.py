@@ -143,6 +143,48 @@ def test_a_stale_heading_zeroes_the_stream_while_the_command_stays_fresh(output:
     assert b.setpoint(1.0).held and b.setpoint(1.0).reason == "command"
 
 
+@pytest.mark.parametrize("output", ["twist", "mavros", "ardupilot"])
+def test_yaw_source_tracker_sends_the_trackers_rate_until_it_is_stale(output: str) -> None:
+    """The tracker's yaw rate replaces the heading's; it stops at most command_timeout after the
+    last one, while the velocity goes on; the next one resumes it."""
+    b = bridge(output, rate_hz=20.0, command_timeout=0.5, yaw_source="tracker")
+    b.on_heading(0.0, 10.0, 0.0)
+    b.on_heading(0.2, 10.4, 0.0)  # the heading turns at 0.5 rad/s: not what goes out
+    b.on_command(CMD, 0.0)
+    assert b.setpoint(0.0).stale_yaw and b.setpoint(0.0).yaw_rate == 0.0  # none yet
+    b.on_yaw_rate(-0.7, 0.0)
+    stream = []
+    for t in np.arange(0, 21) * 0.05:
+        b.on_command(CMD, t)
+        b.on_heading(0.2, 10.4 + t, t)
+        stream.append((t, b.setpoint(t)))
+    assert all(sp.held for _, sp in stream)
+    turning = [t for t, sp in stream if sp.yaw_rate == -0.7 and not sp.stale_yaw]
+    first_still = next(t for t, sp in stream if sp.stale_yaw)
+    assert turning and max(turning) < first_still and 0.5 - 0.05 < first_still <= 0.5
+    assert all(sp.yaw_rate == 0.0 and sp.stale_yaw for t, sp in stream if t >= first_still)
+    assert all(np.linalg.norm(sp.linear) == pytest.approx(np.linalg.norm(CMD))
+               for _, sp in stream)
+    b.on_yaw_rate(0.3, 1.0)
+    assert b.setpoint(1.0).yaw_rate == 0.3
+    with pytest.raises(ValueError):
+        b.on_yaw_rate(math.nan, 1.0)
+    assert b.setpoint(1.0).yaw_rate == 0.3
+
+
+def test_yaw_source_odom_is_the_default_and_ignores_the_tracker() -> None:
+    b = bridge("mavros")
+    assert b.cfg.yaw_source == "odom"
+    b.on_heading(0.0, 10.0, 0.0)
+    b.on_heading(0.2, 10.4, 0.0)
+    b.on_command(CMD, 0.0)
+    b.on_yaw_rate(-0.7, 0.0)
+    sp = b.setpoint(0.0)
+    assert sp.yaw_rate == pytest.approx(0.5) and not sp.stale_yaw
+    with pytest.raises(ValueError, match="yaw_source"):
+        BridgeConfig(yaw_source="gimbal")
+
+
 # --- the core: hold, timeout, rate -----------------------------------------------------------
 
 
@@ -361,6 +403,46 @@ def test_bridge_node_holds_once_the_odometry_stops_while_commands_keep_coming(pr
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
     assert "no odometry for command_timeout" in log
+
+
+def test_bridge_node_turns_at_the_trackers_yaw_rate_until_it_stops(procs, ros) -> None:
+    """yaw_source tracker: the MAVROS setpoints carry the tracker's angular z (not the
+    heading's rate); the tracker stops while commands and odometry go on: within
+    command_timeout the yaw rate is 0, the velocity is not, and ``stale_yaw`` counts it."""
+    node = procs.start("-c", blocked_run_code("orbit_policy.bridge_node"), "--ros-args",
+                       "-p", "output:=mavros", "-p", "yaw_source:=tracker")
+    cmd = ros.node.create_publisher(Twist, TOPICS["cmd_vel"].absolute, TOPICS["cmd_vel"].qos)
+    odom = ros.node.create_publisher(Odometry, TOPICS["odom"].absolute, TOPICS["odom"].qos)
+    spec = TOPICS["tracker_yaw_rate"]
+    yaw = ros.node.create_publisher(TwistStamped, spec.absolute, spec.qos)
+    out = record(ros, TwistStamped, OUTPUT_TOPICS["mavros"], RELIABLE_QOS)
+    stats = record(ros, DiagnosticArray, "/bridge/stats", STATS_QOS)
+    assert ros.spin_until(lambda: yaw.get_subscription_count() > 0 and len(out) > 0
+                          and odom.get_subscription_count() > 0, START_TIMEOUT), \
+        procs.output(node)
+    bad = codecs.encode_twist_stamped(np.zeros(3), 0, 0.0)
+    bad.twist.angular.z = math.nan
+    yaw.publish(bad)
+    for k in range(6):  # the heading turns at 0.1 rad per step, the tracker asks for 0.6 rad/s
+        odom.publish(codecs.encode_odom(np.zeros(3), 0.1 * k, np.zeros(3), k * STEP_NS))
+        yaw.publish(codecs.encode_twist_stamped(np.zeros(3), k * STEP_NS, 0.6))
+        cmd.publish(codecs.encode_twist(CMD))
+        ros.spin_for(0.1)
+    tracker_end = time.monotonic()
+    for k in range(6, 16):  # no tracker
+        odom.publish(codecs.encode_odom(np.zeros(3), 0.5, np.zeros(3), k * STEP_NS))
+        cmd.publish(codecs.encode_twist(CMD))
+        ros.spin_for(0.1)
+    turning = [m for t, m in out if t < tracker_end and not is_zero(m.twist)]
+    assert turning and turning[-1].twist.angular.z == 0.6
+    late = [m for t, m in out if t > tracker_end + 0.5]
+    assert late and all(m.twist.angular.z == 0.0 and m.twist.linear.x for m in late)
+    assert ros.spin_until(lambda: stats and int(stats_values(stats[-1][1])["stale_yaw"]) > 0,
+                          3.0)
+    assert int(stats_values(stats[-1][1])["bad_msgs"]) == 1
+    code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
+    assert code == 0, log
+    assert "no tracker yaw rate for command_timeout" in log
 
 
 def test_orbit_bench_failsafe_is_registered() -> None:
