@@ -75,7 +75,7 @@ STATUS_TOPICS = ("orbit/step_info", "orbit/reward", "orbit/sim_stats", "teacher/
 """What the status line reads, resolved in the graph's namespace."""
 SIM_MODULE = "orbit_sim.node"
 RECORDER_MODULE = "orbit_msgs_py.recorder"
-IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node")
+IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.tracker_node")
 """Modules whose node always subscribes to the camera image (the recorder: see its topics)."""
 COMMAND_PUBLISHERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.shield_node")
 """Modules whose node publishes ``cmd_vel`` in the graph's namespace (unless its
@@ -88,7 +88,8 @@ TEACHER_MODULE = "orbit_mpc.node"
 TRAINER_MODULE = "orbit_trainer.node"
 SHIELD_MODULE = "orbit_policy.shield_node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
-PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period"}
+PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period",
+                 "orbit_policy.tracker_node": "frame_period"}
 """The step-period parameter of the nodes that do not load the scene."""
 
 

@@ -4,7 +4,9 @@ Step k -> k+1, with T = scene.dt:
 1. the action a_k (velocity in base_link at heading yaw_k, m/s) is sanitised and rotated into
    the odom frame;
 2. the UAV moves by eq. 3, stopped at first contact by the swept-sphere collision test;
-3. the gimbal heading turns by the image tracker's correction computed on o_k;
+3. the gimbal heading turns by the image tracker's correction computed on o_k (with
+   ``camera_yaw="command"``: at the yaw rate last given to :meth:`OrbitEnv.command_yaw_rate`,
+   :mod:`orbit_sim.camera_yaw`);
 4. o_{k+1}, its segmentation and the LiDAR scan are taken at (q_{k+1}, yaw_{k+1}), and the
    reward terms of eqs. 8-14 are evaluated there.
 
@@ -47,8 +49,8 @@ from orbit_policy.shot import (
     shot_type_size,
     shot_type_vector,
 )
-from orbit_policy.tracker import make_tracker
 from orbit_sim.calibrate import calibrated
+from orbit_sim.camera_yaw import CommandedYaw, make_camera_yaw
 from orbit_sim.ground_truth import GroundTruth
 from orbit_sim.kinematics import Obstacles, integrate, swept_collision
 from orbit_sim.rewards import reward_terms
@@ -94,13 +96,15 @@ class OrbitEnv(gym.Env):
     def __init__(self, scene: SceneConfig | str = "paper", render_mode: str | None = None,
                  random_start: bool = True,
                  scene_sampler: Callable[[np.random.Generator], SceneConfig] | None = None,
-                 shots: ShotDeclaration | None = None) -> None:
+                 shots: ShotDeclaration | None = None, camera_yaw: str = "tracker") -> None:
         """``scene_sampler``, when given, draws a new scene from the env's seeded generator on
         every reset (randomised training); ``scene`` is then only the first one. Every drawn
         scene must keep the camera size and the velocity limits (the spaces). ``shots``: the
         types ``obs["shot_type"]`` tells apart (``PolicyConfig.shots``; None: every
         registered type, what ``orbit train`` declares by default); a shot of another type
-        is refused (SceneError)."""
+        is refused (SceneError). ``camera_yaw`` (:data:`orbit_sim.camera_yaw.CAMERA_YAWS`):
+        ``tracker`` turns the camera with the scene's image tracker, ``command`` at the yaw
+        rate of :meth:`command_yaw_rate`."""
         self.scene = calibrated(load_scene(scene) if isinstance(scene, str) else scene)
         self.base_scene = self.scene
         """The scene as loaded or drawn, with its own shot (``scene`` flies the commanded one)."""
@@ -113,8 +117,9 @@ class OrbitEnv(gym.Env):
         self.observation_space = observation_space(n, self.declared_shots)
         high = np.array(self.scene.velocity_limit, np.float32)
         self.action_space = gym.spaces.Box(-high, high, dtype=np.float32)
+        self.camera_yaw = camera_yaw
+        self.tracker = make_camera_yaw(self.scene, camera_yaw)
         self.world = World(self.scene)
-        self.tracker = make_tracker(self.scene.camera.tracker_config(self.scene.dt))
         self._use_scene(self.scene)
         self.reference: ShotReference | None = None
         self.shot_type: Shot | None = None
@@ -144,8 +149,7 @@ class OrbitEnv(gym.Env):
             self.world.close()
             self.base_scene = calibrated(scene)
             self.world = World(self.base_scene)
-            self.tracker = make_tracker(self.base_scene.camera.tracker_config(
-                self.base_scene.dt))
+            self.tracker = make_camera_yaw(self.base_scene, self.camera_yaw)
         self.scene = self.base_scene
         self._offsets = np.zeros((len(self.scene.boxes), 2))
         self.obstacles = Obstacles.from_scene(self.scene)
@@ -195,6 +199,13 @@ class OrbitEnv(gym.Env):
             raise RuntimeError("call reset() before set_shot()")
         self._start_shot(shot)
         log.info("new shot at step %d: %s", self.steps, shot)
+
+    def command_yaw_rate(self, rate: float) -> None:
+        """Turn the camera at ``rate`` (rad/s, within the camera's ``yaw_rate_max``) from the
+        next step on (``camera_yaw="command"`` only; a reset stops the turn)."""
+        if not isinstance(self.tracker, CommandedYaw):
+            raise RuntimeError("command_yaw_rate needs camera_yaw='command'")
+        self.tracker.command(rate)
 
     def _start_position(self, options: dict[str, Any]) -> np.ndarray:
         s = self.scene

@@ -20,6 +20,11 @@ base_link) is the action; a malformed one is logged and dropped; its angular par
 (the camera heading follows the image tracker). With ``cmd_input`` mavros (realtime mode
 only) the action comes from the bridge's MAVROS setpoints instead (``mavros_cmd_topic``,
 TwistStamped in local ENU, frame ``map``), rotated into base_link at the sim's own heading.
+Parameter ``camera_yaw`` (:mod:`orbit_sim.camera_yaw`): ``tracker`` (default) turns the camera
+with the sim's own image tracker and ignores the setpoints' angular z; ``command`` (with
+``cmd_input`` mavros) turns it at the setpoints' angular z instead (within the camera's
+``yaw_rate_max``; zero when the command is stale, and until the first one), as a real drone's
+heading: the tracker node's yaw rate, passed on by the bridge with ``yaw_source: tracker``.
 ``/orbit/sim_stats`` (DiagnosticArray, every 0.5 s wall) reports env step, loop and
 command-wait times for the launcher's status line.
 
@@ -103,6 +108,7 @@ from orbit_msgs_py.runtime import (
 from orbit_msgs_py.validate import MessageError
 from orbit_policy.bridge import MAVROS_FRAME, OUTPUT_TOPICS
 from orbit_policy.shot import ShotCommand
+from orbit_sim.camera_yaw import CAMERA_YAWS
 from orbit_sim.env import OrbitEnv
 from orbit_sim.episode_runner import Advance, EpisodeConfig, EpisodeRunner, SimStep, episode_line
 from orbit_sim.scene import SceneError, load_scene
@@ -182,15 +188,23 @@ class SimNode(OrbitNode):
         self.wait_cmd = self.param("wait_for_command", False,
                                    "realtime: also wait for a /cmd_vel publisher before step 0")
         self.cmd_input = self.param("cmd_input", "twist", f"command input, one of {CMD_INPUTS}")
+        self.camera_yaw = self.param("camera_yaw", "tracker", f"what turns the camera, one of "
+                                     f"{CAMERA_YAWS} (command: the setpoints' yaw rate)")
         self.frame_prefix = self.frame_prefix_param()
         if self.mode not in MODES:
             raise NodeStartError(f"parameter mode: {self.mode!r} is not one of {MODES}")
         if self.wait_subs < 0 or self.wait_timeout_s < 0:
             raise NodeStartError("parameters wait_for_subscribers and wait_timeout must be >= 0")
+        if self.camera_yaw not in CAMERA_YAWS:
+            raise NodeStartError(f"parameter camera_yaw: {self.camera_yaw!r} is not one of "
+                                 f"{CAMERA_YAWS}")
+        if self.camera_yaw == "command" and self.cmd_input != "mavros":
+            raise NodeStartError("camera_yaw command turns the camera at the yaw rate of the "
+                                 "MAVROS setpoints: it needs cmd_input mavros")
         config = EpisodeConfig(seed=self.seed, start=start, shot=shot, max_steps=max_steps,
                                episodes=max_episodes, lockstep=self.mode == "lockstep")
         try:
-            self.env = OrbitEnv(load_scene(scene))
+            self.env = OrbitEnv(load_scene(scene), camera_yaw=self.camera_yaw)
             self.runner = EpisodeRunner(self.env, config)
         except (SceneError, FileNotFoundError) as exc:
             raise NodeStartError(f"scene {scene!r}: {exc}") from None
@@ -219,6 +233,7 @@ class SimNode(OrbitNode):
         self.steady_timer(STATS_PERIOD_S, self.on_stats)
 
         self.cmd = np.zeros(3)
+        self.yaw_rate = 0.0
         self.cmd_t: float | None = None
         self.ready_since: float | None = None
         self.barrier_passed = self.wait_subs == 0
@@ -256,7 +271,7 @@ class SimNode(OrbitNode):
 
     def on_mavros_cmd(self, msg: TwistStamped) -> None:
         """A MAVROS setpoint (ENU): rotated into base_link at the current heading, then taken
-        as a /cmd_vel; a malformed one is logged and dropped."""
+        as a /cmd_vel (with its yaw rate); a malformed one is logged and dropped."""
         try:
             enu = codecs.decode_twist_stamped(msg, frame_id=MAVROS_FRAME)
         except MessageError as exc:
@@ -264,7 +279,7 @@ class SimNode(OrbitNode):
             self.get_logger().warn(f"dropped a malformed MAVROS setpoint: {str(exc)[:120]}",
                                    throttle_duration_sec=WARN_THROTTLE_S)
             return
-        self.on_cmd(codecs.encode_twist(world_to_base(enu, self.env.yaw)))
+        self.on_cmd(codecs.encode_twist(world_to_base(enu, self.env.yaw), msg.twist.angular.z))
 
     # --- callbacks ----------------------------------------------------------------------------
 
@@ -299,7 +314,7 @@ class SimNode(OrbitNode):
                                    throttle_duration_sec=WARN_THROTTLE_S)
             return
         if self.mode == "realtime":
-            self.cmd, self.cmd_t = action, t
+            self.cmd, self.yaw_rate, self.cmd_t = action, codecs.decode_yaw_rate(msg), t
             return
         awaited_ns, t0 = self.runner.last_ns, time.perf_counter()
         advance = self.runner.command(action)
@@ -322,13 +337,15 @@ class SimNode(OrbitNode):
                 self.take(self.runner.start())
             return
         age = math.inf if self.cmd_t is None else time.perf_counter() - self.cmd_t
-        action = self.cmd
+        action, yaw_rate = self.cmd, self.yaw_rate
         if age > self.stale_s:
-            action = np.zeros(3)
+            action, yaw_rate = np.zeros(3), 0.0
             self.stale_steps += 1
             since = "yet" if self.cmd_t is None else f"for {age:.1f} s"
             self.get_logger().warn(f"no fresh /cmd_vel {since}: hovering",
                                    throttle_duration_sec=WARN_THROTTLE_S)
+        if self.camera_yaw == "command":
+            self.env.command_yaw_rate(yaw_rate)
         t0 = time.perf_counter()
         self.take(self.runner.advance(action), t0)
 

@@ -4,8 +4,10 @@ DDS (simulator modules blocked from import) turning toward a non-orange subject.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,15 +16,18 @@ from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
-from orbit_cli.launch import blocked_run_code
+from orbit_cli.launch import blocked_run_code, load_profile, set_start_barrier, set_step_period
 from orbit_msgs_py import codecs
-from orbit_msgs_py.contract import STEP_NS, TOPICS
+from orbit_msgs_py.contract import RELIABLE_QOS, STEP_NS, TOPICS
 from orbit_msgs_py.runtime import STATS_QOS, stats_values
 from orbit_policy.appearance_tracker import AppearanceTracker
+from orbit_policy.bridge import MAVROS_FRAME, OUTPUT_TOPICS
+from orbit_policy.shot import wrap_angle
 from orbit_policy.tracker import TrackerConfig, YawTracker, make_tracker
 from orbit_policy.tracker_node import tracker_config
+from orbit_sim.env import OrbitEnv
 from orbit_sim.scene import CameraConfig, load_scene
-from tests.test_graph import START_TIMEOUT, record
+from tests.test_graph import RUN_TIMEOUT, START_TIMEOUT, launch, observed_start, record
 
 CFG = TrackerConfig()
 SUBJECT_ROWS = (32, 50)
@@ -107,6 +112,35 @@ def test_command_is_the_turn_over_one_frame_period_and_the_state_follows_the_los
     assert rates[-1] == pytest.approx(CFG.scan_rate)  # toward where it was last seen (left)
 
 
+def test_sim_camera_turns_at_the_commanded_yaw_rate_with_camera_yaw_command() -> None:
+    env = OrbitEnv(load_scene("paper"), camera_yaw="command")
+    try:
+        env.reset(seed=0, options={"start_index": 0})
+        yaw0, dt = env.yaw, env.scene.dt
+        env.step(np.zeros(3))
+        assert env.yaw == yaw0  # not turned until commanded
+        env.command_yaw_rate(0.5)
+        env.step(np.zeros(3))
+        assert wrap_angle(env.yaw - yaw0) == pytest.approx(0.5 * dt)
+        env.command_yaw_rate(-10.0)  # beyond the gimbal's limit
+        env.step(np.zeros(3))
+        assert wrap_angle(env.yaw - yaw0) == pytest.approx((0.5 - CFG.yaw_rate_max) * dt)
+        env.reset(seed=1)
+        yaw1 = env.yaw
+        env.step(np.zeros(3))
+        assert env.yaw == yaw1  # a reset stops the turn
+    finally:
+        env.close()
+    tracked = OrbitEnv(load_scene("paper"))
+    try:
+        with pytest.raises(RuntimeError, match="camera_yaw"):
+            tracked.command_yaw_rate(0.5)
+    finally:
+        tracked.close()
+    with pytest.raises(ValueError, match="camera_yaw"):
+        OrbitEnv(load_scene("paper"), camera_yaw="gimbal")
+
+
 # --- the node over DDS -----------------------------------------------------------------------
 
 
@@ -175,3 +209,48 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
     assert rates[-1][1].twist.angular.z == 0.0 and "blocked" not in log
+
+
+def test_fly_onboard_profile_waits_for_the_tracker_and_turns_the_camera_by_command() -> None:
+    profile = load_profile("fly-onboard")
+    set_start_barrier(profile)
+    set_step_period(profile)
+    sim = profile.node("sim").params
+    assert (sim["cmd_input"], sim["camera_yaw"], sim["mode"]) == ("mavros", "command",
+                                                                  "realtime")
+    assert sim["wait_for_subscribers"] == 2 and sim["wait_for_command"] is True  # + tracker
+    assert profile.node("tracker").params["frame_period"] == load_scene("paper").dt
+    bridge = profile.node("bridge").params
+    assert (bridge["output"], bridge["yaw_source"]) == ("mavros", "tracker")
+
+
+def test_sim_refuses_a_commanded_camera_yaw_without_the_mavros_input(procs) -> None:
+    proc = procs.node("orbit_sim.node", "-p", "camera_yaw:=command")
+    code, out = procs.wait(proc, START_TIMEOUT)
+    assert code == 2 and "it needs cmd_input mavros" in out
+
+
+def test_fly_onboard_turns_the_sims_camera_by_the_tracker_node(tmp_path: Path, procs, ros,
+                                                               ros_domain: int) -> None:
+    """The closed loop as on a real drone (profile fly-onboard, committed default policy, 40
+    realtime steps from [0, 0]): the sim turns its camera only at the setpoints' yaw rate,
+    which are the tracker node's, and the subject stays in view while the drone orbits it
+    (docs/deploy.md compares the visible share and reward with the sim's own tracker)."""
+    spec = TOPICS["tracker_yaw_rate"]
+    rates = record(ros, TwistStamped, spec.absolute, spec.qos)
+    setpoints = record(ros, TwistStamped, OUTPUT_TOPICS["mavros"], RELIABLE_QOS)
+    summary = tmp_path / "summary.json"
+    proc = launch(procs, ros_domain, "fly-onboard", "--set", 'sim.start="0,0"',
+                  *observed_start(ros, "fly-onboard"), "--steps", "40",
+                  "--summary", str(summary))
+    assert ros.spin_until(lambda: proc.poll() is not None, RUN_TIMEOUT + START_TIMEOUT)
+    code, out = procs.wait(proc, 5)
+    assert code == 0, out
+    run = json.loads(summary.read_text())
+    assert run["steps"] == 40 and run["bad_cmds"] == 0, out
+    episode = run["episodes"][0]
+    assert episode["collisions"] == 0 and episode["visible_share"] >= 0.8, episode
+    commanded = {m.twist.angular.z for _, m in rates}
+    turned = [m.twist.angular.z for _, m in setpoints if m.twist.angular.z]
+    assert len(commanded) > 5 and turned and set(turned) <= commanded
+    assert all(m.header.frame_id == MAVROS_FRAME for _, m in setpoints)
