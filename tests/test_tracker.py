@@ -177,7 +177,8 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
         frame = scene_image(rng, bearing)
         for _ in range(5):
             images.publish(codecs.encode_image(frame, ns))
-            if ros.spin_until(lambda: any(codecs.stamp_ns(m) == ns for _, m in status), 2.0):
+            if ros.spin_until(lambda: all(any(codecs.stamp_ns(m) == ns for _, m in topic)
+                                          for topic in (rates, status)), 2.0):
                 break
         answer = next(m for _, m in rates if codecs.stamp_ns(m) == ns)
         report = next(m for _, m in status if codecs.stamp_ns(m) == ns)
