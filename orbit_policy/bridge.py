@@ -80,8 +80,9 @@ class BridgeConfig:
     """Setpoint stream rate (Hz); PX4 offboard needs more than 2 Hz."""
     command_timeout: float = 0.5
     """Zero velocity goes out no later than this (s) after the last fresh command (or, for
-    ``mavros`` and ``ardupilot``, the last odometry heading); keep it below the flight
-    stack's own timeout (PX4 ``COM_OF_LOSS_T``, 1 s by default)."""
+    ``mavros`` and ``ardupilot``, the last odometry heading), yaw rate 0 no later than this
+    after the tracker's last (``yaw_source`` tracker); keep it below the flight stack's own
+    timeout (PX4 ``COM_OF_LOSS_T``, 1 s by default)."""
     yaw_source: str = "odom"
     """One of :data:`YAW_SOURCES`: ``odom`` (the heading's rate, the sim that turns its own
     camera) or ``tracker`` (the tracker node's yaw rate, zero once older than
