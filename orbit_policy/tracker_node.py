@@ -50,7 +50,7 @@ from orbit_msgs_py.validate import MessageError
 from orbit_policy.shot import SHOT_STARTS, LaggedImage, ShotCommand, ShotLagJoin
 from orbit_policy.tracker import TrackerConfig, make_tracker
 
-STATUS_TOPIC = "tracker/status"
+STATS_TOPIC = "tracker/status"
 PARAM_NAMES = {"kind": "tracker"}
 """TrackerConfig fields whose parameter has another name."""
 
@@ -93,7 +93,7 @@ class TrackerNode(OrbitNode):
         self.frame_id = self.frame_prefix_param() + BASE_FRAME
         self.counts = {"images": 0, "lost_images": 0, "shots": 0}
         self.yaw_pub = self.contract_publisher("tracker_yaw_rate")
-        self.status_pub = self.stats_publisher(STATUS_TOPIC)
+        self.status_pub = self.stats_publisher(STATS_TOPIC)
         handlers = {"odom": self.on_odom, "step_info": self.on_info,
                     "shot_command": self.on_shot, "image": self.on_image}
         for role, handler in handlers.items():
