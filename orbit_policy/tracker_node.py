@@ -128,17 +128,25 @@ class TrackerNode(OrbitNode):
         """Track on a complete stamp (restarting at a shot start) and publish its command."""
         if ready is None:
             return
-        rgb = ready.image
         if ready.shot_started or ready.joined_mid_shot:
-            self.tracker.reset()
-            if self.tracker.wants_operator_box:
-                self.tracker.start(rgb, self.cfg.start_box())
-            self.counts["shots"] += 1
-        rate, seen = self.tracker.command(ready.odom.yaw, rgb)
+            self.restart(ready.image)
+        rate, seen = self.tracker.command(ready.odom.yaw, ready.image)
         self.yaw_pub.publish(self.encode(rate, ready.ns))
         self.counts["images"] += 1
         self.counts["lost_images"] += not seen
-        status = stats_message("orbit/tracker", ready.ns, {
+        self.publish_status(ready.ns, rate, seen)
+
+    def restart(self, rgb: np.ndarray) -> None:
+        """A shot starts on ``rgb``: forget the track; the appearance tracker learns the
+        subject from the operator's box."""
+        self.tracker.reset()
+        if self.tracker.wants_operator_box:
+            self.tracker.start(rgb, self.cfg.start_box())
+        self.counts["shots"] += 1
+
+    def publish_status(self, ns: int, rate: float, seen: bool) -> None:
+        """``tracker/status`` of stamp ``ns``: OK while tracking, else WARN."""
+        status = stats_message("orbit/tracker", ns, {
             "state": self.tracker.state, "lost_steps": self.tracker.lost_steps,
             "yaw_rate": rate, **self.counts, "bad_msgs": self.bad_msgs})
         status.status[0].level = DiagnosticStatus.OK if seen else DiagnosticStatus.WARN

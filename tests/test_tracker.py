@@ -22,7 +22,7 @@ from orbit_msgs_py.contract import RELIABLE_QOS, STEP_NS, TOPICS
 from orbit_msgs_py.runtime import STATS_QOS, stats_values
 from orbit_policy.appearance_tracker import AppearanceTracker
 from orbit_policy.bridge import MAVROS_FRAME, OUTPUT_TOPICS
-from orbit_policy.shot import wrap_angle
+from orbit_policy.shot import ShotCommand, wrap_angle
 from orbit_policy.tracker import TrackerConfig, YawTracker, make_tracker
 from orbit_policy.tracker_node import tracker_config
 from orbit_sim.env import OrbitEnv
@@ -150,7 +150,8 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
     camera, turned by the node's yaw rates, brings a subject 0.25 rad to the left into the
     centre (the tracker's gate follows the subject within about 12 px per image, so one turn
     moves it less); once the subject is gone the status says holding, then scanning (WARN); a
-    malformed image is dropped and counted; shutdown leaves a zero yaw rate."""
+    malformed image is dropped and counted; a new shot command restarts the tracker from the
+    operator's box; shutdown leaves a zero yaw rate."""
     bearing0 = 0.25
     c = column_of(bearing0)
     box = f"[{c - 2},{SUBJECT_ROWS[0]},5,{SUBJECT_ROWS[1] - SUBJECT_ROWS[0]}]"
@@ -207,6 +208,13 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
         str(CFG.lost_hold_steps + 2), str(CFG.lost_hold_steps + 2),
         str(6 + CFG.lost_hold_steps + 2), "1")
     assert last["bad_msgs"] == "1"
+    shot = ros.node.create_publisher(DiagnosticArray, TOPICS["shot_command"].absolute,
+                                     TOPICS["shot_command"].qos)
+    shot.publish(codecs.encode_shot_command(ShotCommand(-6.0, 3.0, 1.0)))
+    assert ros.spin_until(lambda: "new shot" in procs.output(node), 10.0), procs.output(node)
+    yaw = 0.0  # the next shot starts from the operator's box again, and finds the subject
+    rate, values = step(20, bearing0)
+    assert (values["state"], values["shots"]) == ("tracking", "2") and rate > 0, values
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
     assert rates[-1][1].twist.angular.z == 0.0 and "blocked" not in log
