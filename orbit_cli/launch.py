@@ -25,10 +25,11 @@ told otherwise) and its own process group, so a Ctrl-C reaches the launcher only
 node also gets SIGTERM when the launcher dies, even of SIGKILL (``PR_SET_PDEATHSIG``), so no
 node outlives it; the nodes are forked from the main thread, as that signal fires when the
 forking *thread* ends. ``--split``
-runs the policy node (module ``orbit_policy.node``) as on the companion computer: with a
+runs the policy node (module ``orbit_policy.node``) and the camera-yaw tracker
+(``orbit_policy.tracker_node``) as on the companion computer: with a
 cleared environment (ROS/DDS/``ORBIT_*`` variables, ``PATH``, ``HOME``, ``LANG`` and the Python
-path only) and with the simulator, MPC, trainer and bag modules blocked from import, so it can
-only talk to the sim over DDS. The
+path only) and with the simulator, MPC, trainer and bag modules blocked from import, so they
+can only talk to the sim over DDS. The
 launcher is itself a small rclpy observer: it prints a live status line from
 ``/orbit/step_info``, ``/orbit/reward`` and the nodes' stats topics, and forwards each node's
 output prefixed with its name. The run ends on Ctrl-C/SIGTERM, when the ``until`` node exits,
@@ -325,6 +326,9 @@ def node_env(domain_id: int, discovery: str, base: dict[str, str] | None = None,
 
 
 POLICY_MODULE = "orbit_policy.node"
+SPLIT_MODULES = (POLICY_MODULE, "orbit_policy.tracker_node")
+"""The onboard nodes ``--split`` runs as on the companion computer: the policy and the camera-yaw
+tracker."""
 ONBOARD_BLOCKED = ("casadi", "gymnasium", "mcap", "orbit_mpc", "orbit_sim", "orbit_trainer",
                    "pybullet")
 """Top-level modules the onboard policy node must not import (blocked by ``--split``)."""
@@ -436,7 +440,7 @@ class Graph:
             if namespace != "/":
                 ros_args += ["-r", f"__ns:={namespace}"]
             cmd, env = [sys.executable, "-m", spec.module, *ros_args], self.env
-            if self.split and spec.module == POLICY_MODULE:
+            if self.split and spec.module in SPLIT_MODULES:
                 cmd = [sys.executable, "-c", blocked_run_code(spec.module), *ros_args]
                 env = split_env(self.env)
             self.procs[spec.name] = subprocess.Popen(
@@ -596,7 +600,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "... droneK, and one trainer learning from them all")
     parser.add_argument("--no-status", action="store_true", help="no status line")
     parser.add_argument("--split", action="store_true",
-                        help="run the policy node as onboard: own environment, no sim imports")
+                        help="run the policy (and tracker) node as onboard: own environment, "
+                        "no sim imports")
 
 
 def run(args: argparse.Namespace) -> int:

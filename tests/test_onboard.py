@@ -91,11 +91,12 @@ def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backen
     assert ("shot omega 0.3000 rad/s" in out) == shot_lag, out
 
 
-def _policy_process(tag: str) -> dict | None:
-    """Pid, process group and environment of the split policy node, if it runs."""
+def split_process(tag: str, module: str = "orbit_policy.node") -> dict | None:
+    """Pid, process group and environment of the split node of ``module``, if it runs."""
     for pid in tagged_pids(tag):
         with contextlib.suppress(OSError, ProcessLookupError):
-            if b"OnboardImportBlocker" in Path(f"/proc/{pid}/cmdline").read_bytes():
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+            if b"OnboardImportBlocker" in cmdline and module.encode() in cmdline:
                 raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
                 env = dict(e.decode().split("=", 1) for e in raw if b"=" in e)
                 return {"pid": pid, "pgid": os.getpgid(pid), "env": env}
@@ -118,7 +119,7 @@ def test_launch_fly_split(tmp_path: Path, procs, ros_domain: int) -> None:
     seen = None
     deadline = time.monotonic() + RUN_TIMEOUT
     while launcher.poll() is None and time.monotonic() < deadline:
-        seen = seen or _policy_process(procs.env[TAG_VAR])
+        seen = seen or split_process(procs.env[TAG_VAR])
         time.sleep(0.2)
     code, out = procs.wait(launcher, 10)
     assert code == 0, out

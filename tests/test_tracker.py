@@ -27,7 +27,9 @@ from orbit_policy.tracker import TrackerConfig, YawTracker, make_tracker
 from orbit_policy.tracker_node import tracker_config
 from orbit_sim.env import OrbitEnv
 from orbit_sim.scene import CameraConfig, load_scene
+from tests.conftest import TAG_VAR
 from tests.test_graph import RUN_TIMEOUT, START_TIMEOUT, launch, observed_start, record
+from tests.test_onboard import split_process
 
 CFG = TrackerConfig()
 SUBJECT_ROWS = (32, 50)
@@ -242,19 +244,30 @@ def test_sim_refuses_a_commanded_camera_yaw_without_the_mavros_input(procs) -> N
 def test_fly_onboard_turns_the_sims_camera_by_the_tracker_node(tmp_path: Path, procs, ros,
                                                                ros_domain: int) -> None:
     """The closed loop as on a real drone (profile fly-onboard, committed default policy, 40
-    realtime steps from [0, 0]): the sim turns its camera only at the setpoints' yaw rate,
+    realtime steps from [0, 0]; ``--split``: policy and tracker with the simulator's modules
+    blocked from import): the sim turns its camera only at the setpoints' yaw rate,
     which are the tracker node's, and the subject stays in view while the drone orbits it
     (docs/deploy.md compares the visible share and reward with the sim's own tracker)."""
     spec = TOPICS["tracker_yaw_rate"]
     rates = record(ros, TwistStamped, spec.absolute, spec.qos)
     setpoints = record(ros, TwistStamped, OUTPUT_TOPICS["mavros"], RELIABLE_QOS)
     summary = tmp_path / "summary.json"
-    proc = launch(procs, ros_domain, "fly-onboard", "--set", 'sim.start="0,0"',
+    proc = launch(procs, ros_domain, "fly-onboard", "--split", "--set", 'sim.start="0,0"',
                   *observed_start(ros, "fly-onboard"), "--steps", "40",
                   "--summary", str(summary))
-    assert ros.spin_until(lambda: proc.poll() is not None, RUN_TIMEOUT + START_TIMEOUT)
+    split: list[dict] = []
+
+    def finished() -> bool:
+        """Whether the launcher ended; until the split tracker process is seen, look for it."""
+        if not split:
+            split.extend(filter(None, [split_process(procs.env[TAG_VAR],
+                                                     "orbit_policy.tracker_node")]))
+        return proc.poll() is not None
+
+    assert ros.spin_until(finished, RUN_TIMEOUT + START_TIMEOUT)
     code, out = procs.wait(proc, 5)
     assert code == 0, out
+    assert split, "the tracker node did not run split off"
     run = json.loads(summary.read_text())
     assert run["steps"] == 40 and run["bad_cmds"] == 0, out
     episode = run["episodes"][0]
