@@ -25,10 +25,11 @@ told otherwise) and its own process group, so a Ctrl-C reaches the launcher only
 node also gets SIGTERM when the launcher dies, even of SIGKILL (``PR_SET_PDEATHSIG``), so no
 node outlives it; the nodes are forked from the main thread, as that signal fires when the
 forking *thread* ends. ``--split``
-runs the policy node (module ``orbit_policy.node``) as on the companion computer: with a
+runs the policy node (module ``orbit_policy.node``) and the camera-yaw tracker
+(``orbit_policy.tracker_node``) as on the companion computer: with a
 cleared environment (ROS/DDS/``ORBIT_*`` variables, ``PATH``, ``HOME``, ``LANG`` and the Python
-path only) and with the simulator, MPC, trainer and bag modules blocked from import, so it can
-only talk to the sim over DDS. The
+path only) and with the simulator, MPC, trainer and bag modules blocked from import, so they
+can only talk to the sim over DDS. The
 launcher is itself a small rclpy observer: it prints a live status line from
 ``/orbit/step_info``, ``/orbit/reward`` and the nodes' stats topics, and forwards each node's
 output prefixed with its name. The run ends on Ctrl-C/SIGTERM, when the ``until`` node exits,
@@ -75,7 +76,7 @@ STATUS_TOPICS = ("orbit/step_info", "orbit/reward", "orbit/sim_stats", "teacher/
 """What the status line reads, resolved in the graph's namespace."""
 SIM_MODULE = "orbit_sim.node"
 RECORDER_MODULE = "orbit_msgs_py.recorder"
-IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node")
+IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.tracker_node")
 """Modules whose node always subscribes to the camera image (the recorder: see its topics)."""
 COMMAND_PUBLISHERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.shield_node")
 """Modules whose node publishes ``cmd_vel`` in the graph's namespace (unless its
@@ -88,7 +89,8 @@ TEACHER_MODULE = "orbit_mpc.node"
 TRAINER_MODULE = "orbit_trainer.node"
 SHIELD_MODULE = "orbit_policy.shield_node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
-PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period"}
+PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period",
+                 "orbit_policy.tracker_node": "frame_period"}
 """The step-period parameter of the nodes that do not load the scene."""
 
 
@@ -324,6 +326,9 @@ def node_env(domain_id: int, discovery: str, base: dict[str, str] | None = None,
 
 
 POLICY_MODULE = "orbit_policy.node"
+SPLIT_MODULES = (POLICY_MODULE, "orbit_policy.tracker_node")
+"""The onboard nodes ``--split`` runs as on the companion computer: the policy and the camera-yaw
+tracker."""
 ONBOARD_BLOCKED = ("casadi", "gymnasium", "mcap", "orbit_mpc", "orbit_sim", "orbit_trainer",
                    "pybullet")
 """Top-level modules the onboard policy node must not import (blocked by ``--split``)."""
@@ -435,7 +440,7 @@ class Graph:
             if namespace != "/":
                 ros_args += ["-r", f"__ns:={namespace}"]
             cmd, env = [sys.executable, "-m", spec.module, *ros_args], self.env
-            if self.split and spec.module == POLICY_MODULE:
+            if self.split and spec.module in SPLIT_MODULES:
                 cmd = [sys.executable, "-c", blocked_run_code(spec.module), *ros_args]
                 env = split_env(self.env)
             self.procs[spec.name] = subprocess.Popen(
@@ -595,7 +600,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "... droneK, and one trainer learning from them all")
     parser.add_argument("--no-status", action="store_true", help="no status line")
     parser.add_argument("--split", action="store_true",
-                        help="run the policy node as onboard: own environment, no sim imports")
+                        help="run the policy (and tracker) node as onboard: own environment, "
+                        "no sim imports")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -18,7 +18,7 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
-from orbit_cli.launch import blocked_run_code, split_env
+from orbit_cli.launch import blocked_run_code, import_blocker_code, split_env
 from orbit_msgs_py import codecs
 from orbit_msgs_py.contract import STEP_NS, TOPICS
 from orbit_policy.export import export_policy
@@ -38,6 +38,17 @@ def test_blocker_refuses_simulator_imports() -> None:
     assert "orbit_sim is blocked" in out.stderr
     assert split_env({"ROS_DOMAIN_ID": "3", "PATH": "/bin", "DISPLAY": ":0", "FOO": "1"}) == {
         "ROS_DOMAIN_ID": "3", "PATH": "/bin"}
+
+
+@pytest.mark.parametrize("module", ["orbit_policy.tracker_node", "orbit_policy.bridge_node",
+                                    "orbit_policy.shield_node"])
+def test_the_other_onboard_nodes_import_without_the_simulator(module: str) -> None:
+    """The nodes beside the policy's (the DDS tests run them blocked too: tests/test_tracker.py,
+    tests/test_bridge.py)."""
+    out = subprocess.run([sys.executable, "-c", f"{import_blocker_code()}\nimport {module}"],
+                         capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).parents[1])
+    assert out.returncode == 0, out.stderr
 
 
 @pytest.mark.parametrize(("backend", "shot_lag"), [("torch", False), ("onnx", False),
@@ -80,11 +91,12 @@ def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backen
     assert ("shot omega 0.3000 rad/s" in out) == shot_lag, out
 
 
-def _policy_process(tag: str) -> dict | None:
-    """Pid, process group and environment of the split policy node, if it runs."""
+def split_process(tag: str, module: str = "orbit_policy.node") -> dict | None:
+    """Pid, process group and environment of the split node of ``module``, if it runs."""
     for pid in tagged_pids(tag):
         with contextlib.suppress(OSError, ProcessLookupError):
-            if b"OnboardImportBlocker" in Path(f"/proc/{pid}/cmdline").read_bytes():
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+            if b"OnboardImportBlocker" in cmdline and module.encode() in cmdline:
                 raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
                 env = dict(e.decode().split("=", 1) for e in raw if b"=" in e)
                 return {"pid": pid, "pgid": os.getpgid(pid), "env": env}
@@ -107,7 +119,7 @@ def test_launch_fly_split(tmp_path: Path, procs, ros_domain: int) -> None:
     seen = None
     deadline = time.monotonic() + RUN_TIMEOUT
     while launcher.poll() is None and time.monotonic() < deadline:
-        seen = seen or _policy_process(procs.env[TAG_VAR])
+        seen = seen or split_process(procs.env[TAG_VAR])
         time.sleep(0.2)
     code, out = procs.wait(launcher, 10)
     assert code == 0, out
