@@ -46,7 +46,6 @@ def generate_launch_description() -> LaunchDescription:
             executable='orbit-tracker',
             name='orbit_tracker',
             parameters=[{
-                'tracker': 'color',
                 'use_sim_time': True,
             }],
             output='screen',

@@ -75,8 +75,10 @@ STATUS_TOPICS = ("orbit/step_info", "orbit/reward", "orbit/sim_stats", "teacher/
                  "policy/stats")
 """What the status line reads, resolved in the graph's namespace."""
 SIM_MODULE = "orbit_sim.node"
+TRACKER_MODULE = "orbit_policy.tracker_node"
+"""Gets the sim's camera and its tracker (``CameraConfig.tracker_config``) as parameters."""
 RECORDER_MODULE = "orbit_msgs_py.recorder"
-IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.tracker_node")
+IMAGE_SUBSCRIBERS = ("orbit_policy.node", "orbit_trainer.node", TRACKER_MODULE)
 """Modules whose node always subscribes to the camera image (the recorder: see its topics)."""
 COMMAND_PUBLISHERS = ("orbit_policy.node", "orbit_trainer.node", "orbit_policy.shield_node")
 """Modules whose node publishes ``cmd_vel`` in the graph's namespace (unless its
@@ -89,9 +91,9 @@ TEACHER_MODULE = "orbit_mpc.node"
 TRAINER_MODULE = "orbit_trainer.node"
 SHIELD_MODULE = "orbit_policy.shield_node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
-PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period",
-                 "orbit_policy.tracker_node": "frame_period"}
+PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period"}
 """The step-period parameter of the nodes that do not load the scene."""
+
 
 
 class LaunchError(Exception):
@@ -228,7 +230,8 @@ def set_start_barrier(profile: Profile) -> None:
 
 def set_step_period(profile: Profile) -> None:
     """Give the nodes that do not load the scene (:data:`PERIOD_PARAMS`) the ``dt`` of the
-    sim's scene, unless the profile or an override sets it."""
+    sim's scene, and the tracker node the scene's camera and tracker with that ``dt`` as its
+    frame period, unless the profile or an override sets them."""
     sims = [spec for spec in profile.nodes if spec.module == SIM_MODULE]
     if not sims:
         return
@@ -236,12 +239,19 @@ def set_step_period(profile: Profile) -> None:
 
     scene = str(sims[0].params.get("scene", "paper"))
     try:
-        dt = load_scene(scene, calibrated=False).dt
+        scene_cfg = load_scene(scene, calibrated=False)
     except (SceneError, OSError) as exc:
         raise LaunchError(f"sim.scene {scene!r}: {exc}") from None
+    dt = scene_cfg.dt
+    from orbit_policy.tracker import tracker_parameters
+
+    camera = tracker_parameters(scene_cfg.camera.tracker_config(dt))
     for spec in profile.nodes:
         if spec.module in PERIOD_PARAMS:
             spec.params.setdefault(PERIOD_PARAMS[spec.module], dt)
+        if spec.module == TRACKER_MODULE:
+            for name, value in camera.items():
+                spec.params.setdefault(name, value)
 
 
 def set_lockstep_resend(profile: Profile) -> None:
@@ -326,7 +336,7 @@ def node_env(domain_id: int, discovery: str, base: dict[str, str] | None = None,
 
 
 POLICY_MODULE = "orbit_policy.node"
-SPLIT_MODULES = (POLICY_MODULE, "orbit_policy.tracker_node")
+SPLIT_MODULES = (POLICY_MODULE, TRACKER_MODULE)
 """The onboard nodes ``--split`` runs as on the companion computer: the policy and the camera-yaw
 tracker."""
 ONBOARD_BLOCKED = ("casadi", "gymnasium", "mcap", "orbit_mpc", "orbit_sim", "orbit_trainer",

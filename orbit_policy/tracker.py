@@ -13,8 +13,10 @@ Onboard (numpy and OpenCV only): the simulator turns its camera with it (the con
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,6 +26,8 @@ from orbit_policy.shot import wrap_angle
 
 KINDS = ("color", "appearance")
 """Tracker kinds: the orange threshold, or the look learned from the operator's box."""
+PARAM_NAMES = {"kind": "tracker"}
+"""TrackerConfig fields whose ROS parameter (the tracker node's) has another name."""
 STATES = ("tracking", "holding", "scanning")
 """What the tracker did with the last image: saw the target, held the heading, or scanned."""
 ORANGE_LO = (120, 30, 0)
@@ -142,27 +146,34 @@ class YawTracker:
         u = 2.0 * cx / rgb.shape[1] - 1.0
         return Detection(math.atan(-u * self._tan_half), pixels)
 
-    def update(self, yaw: float, rgb: np.ndarray) -> tuple[float, bool]:
-        """The heading for the next step given this step's image, and whether it saw the target."""
+    def turn(self, rgb: np.ndarray) -> tuple[float, bool]:
+        """The heading change (rad) this image asks for, and whether it saw the target: a
+        share of the bearing error, 0 while holding, the scan's step once lost longer; at
+        most ``yaw_rate_max`` over one frame period."""
         det = self.detect(rgb)
         max_turn = self.cfg.yaw_rate_max * self.dt
         if det is not None:
             self.lost_steps = 0
             if abs(det.bearing) > 1e-3:
                 self._last_sign = math.copysign(1.0, det.bearing)
-            turn = float(np.clip(self.cfg.yaw_gain * det.bearing, -max_turn, max_turn))
-            return wrap_angle(yaw + turn), True
+            return float(np.clip(self.cfg.yaw_gain * det.bearing, -max_turn, max_turn)), True
         self.lost_steps += 1
         if self.lost_steps <= self.cfg.lost_hold_steps:
-            return yaw, False
-        scan = self._last_sign * min(self.cfg.scan_rate * self.dt, max_turn)
-        return wrap_angle(yaw + scan), False
+            return 0.0, False
+        return self._last_sign * min(self.cfg.scan_rate * self.dt, max_turn), False
 
-    def command(self, yaw: float, rgb: np.ndarray) -> tuple[float, bool]:
-        """The yaw rate (rad/s) that turns the heading ``yaw`` to :meth:`update`'s over one
-        frame period, and whether it saw the target."""
-        heading, seen = self.update(yaw, rgb)
-        return wrap_angle(heading - yaw) / self.dt, seen
+    def update(self, yaw: float, rgb: np.ndarray) -> tuple[float, bool]:
+        """The heading for the next step given this step's image, and whether it saw the target
+        (the sim's camera)."""
+        turn, seen = self.turn(rgb)
+        holding = not seen and self.lost_steps <= self.cfg.lost_hold_steps
+        return (yaw if holding else wrap_angle(yaw + turn)), seen
+
+    def command(self, rgb: np.ndarray) -> tuple[float, bool]:
+        """The yaw rate (rad/s) that makes :meth:`turn`'s change over one frame period (a
+        drone's camera, :mod:`orbit_policy.tracker_node`), and whether it saw the target."""
+        turn, seen = self.turn(rgb)
+        return turn / self.dt, seen
 
     @property
     def state(self) -> str:
@@ -170,6 +181,18 @@ class YawTracker:
         if self.lost_steps == 0:
             return "tracking"
         return "holding" if self.lost_steps <= self.cfg.lost_hold_steps else "scanning"
+
+
+def tracker_parameters(cfg: TrackerConfig) -> dict[str, Any]:
+    """The tracker node's parameters for ``cfg`` (an empty operator box left out: the node's
+    default)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if value != ():
+            name = PARAM_NAMES.get(f.name, f.name)
+            out[name] = list(value) if isinstance(value, tuple) else value
+    return out
 
 
 def make_tracker(cfg: TrackerConfig) -> YawTracker:

@@ -3,21 +3,23 @@
 The policy commands linear velocity only; the camera heading is turned by the image-based yaw
 tracker (:mod:`orbit_policy.tracker`: the orange blob, or with ``tracker:=appearance`` the
 colour-free :mod:`orbit_policy.appearance_tracker`). The node subscribes the camera image
-(``/camera/image_raw``) and ``/odom`` (its orientation is the camera heading, stamped like the
-image) and joins them by exact stamp (:class:`orbit_policy.shot.ShotLagJoin`, in any arrival
-order). For each image the tracker gives the next heading, and the node publishes the yaw rate
-that turns the camera there over one ``frame_period``, on ``tracker/cmd_yaw_rate``
-(geometry_msgs/TwistStamped, only ``angular.z``, frame ``base_link`` under ``frame_prefix``,
-stamped with the image's stamp): the bridge's input with ``yaw_source:=tracker``
-(:mod:`orbit_policy.bridge_node`).
+(``/camera/image_raw``) and, in the sim, ``/orbit/step_info`` (joined by exact stamp,
+:class:`~orbit_msgs_py.stamp_join.StampJoin`, for the step index). For each image the tracker
+gives the turn toward the subject, and the node publishes the yaw rate that makes it over one
+``frame_period``, on ``tracker/cmd_yaw_rate`` (geometry_msgs/TwistStamped, only
+``angular.z``, frame ``base_link`` under ``frame_prefix``, stamped with the image's stamp): the
+bridge's input with ``yaw_source:=tracker`` (:mod:`orbit_policy.bridge_node`). The turn is
+relative to the camera axis, so the node needs no odometry. ``frame_period`` and the gains are
+per image: run the camera at the policy's rate (the scene's ``dt``), or scale them.
 
 A shot start restarts the tracker: its track is forgotten, and the appearance tracker learns
 the subject from the operator's box on that image (``operator_box`` [x, y, w, h] px; empty = a
 centred box of ``operator_box_size``). ``shot_start`` says when shots start, as for the policy
 node: ``step_info`` (the sim) at each step 0 of ``/orbit/step_info``, whose message of the
-image's stamp is then also waited for; ``first_image`` (a drone) at the first image and at one
-older than the last (a restarted stream). A changed shot command (the latched ``/orbit/shot``)
-starts a new shot at the next image too.
+image's stamp is then also waited for; ``first_image`` (a drone) at the first image only. In
+both, the first image the node sees and one older than the last (a restarted source) start a
+shot too. A changed shot command does not restart it: as in the sim, the camera keeps the
+subject it follows through the new shot.
 
 ``tracker/status`` (DiagnosticArray stamped like the image, level OK while tracking, WARN while
 holding or scanning) says per image what the tracker did: ``state`` (``tracking``,
@@ -30,6 +32,8 @@ topic names. Malformed messages are logged (throttled, text clipped) and dropped
 the node publishes a final zero yaw rate.
 
 Onboard: imports rclpy, the message packages, orbit_msgs_py, orbit_policy, numpy and OpenCV.
+:func:`orbit_policy.tracker.tracker_parameters` gives the parameters of a scene's camera (the
+launcher sets them from the sim's scene).
 """
 
 from __future__ import annotations
@@ -40,19 +44,17 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs
 from orbit_msgs_py.names import BASE_FRAME
 from orbit_msgs_py.runtime import NodeStartError, OrbitNode, run, stats_message, wait_for_acks
+from orbit_msgs_py.stamp_join import StampJoin
 from orbit_msgs_py.validate import MessageError
-from orbit_policy.shot import SHOT_STARTS, LaggedImage, ShotCommand, ShotLagJoin
-from orbit_policy.tracker import TrackerConfig, make_tracker
+from orbit_policy.shot import SHOT_STARTS
+from orbit_policy.tracker import PARAM_NAMES, TrackerConfig, make_tracker
 
 STATS_TOPIC = "tracker/status"
-PARAM_NAMES = {"kind": "tracker"}
-"""TrackerConfig fields whose parameter has another name."""
 
 
 def tracker_config(values: dict[str, Any]) -> TrackerConfig:
@@ -88,53 +90,44 @@ class TrackerNode(OrbitNode):
         except ValueError as exc:
             raise NodeStartError(str(exc)) from None
         self.tracker = make_tracker(self.cfg)
-        self.join = ShotLagJoin(0.0, wait_for_step=shot_start == "step_info")
-        self.command: ShotCommand | None = None
+        self.wait_for_step = shot_start == "step_info"
+        self.join = StampJoin(("image", "step") if self.wait_for_step else ("image",))
+        self.last_ns = -1
+        """The stamp of the last image tracked (-1: none yet)."""
         self.frame_id = self.frame_prefix_param() + BASE_FRAME
         self.counts = {"images": 0, "lost_images": 0, "shots": 0}
         self.yaw_pub = self.contract_publisher("tracker_yaw_rate")
         self.status_pub = self.stats_publisher(STATS_TOPIC)
-        handlers = {"odom": self.on_odom, "step_info": self.on_info,
-                    "shot_command": self.on_shot, "image": self.on_image}
-        for role, handler in handlers.items():
-            if role != "step_info" or self.join.wait_for_step:
-                self.contract_subscription(role, handler)
+        if self.wait_for_step:
+            self.contract_subscription("step_info", self.on_info)
+        self.contract_subscription("image", self.on_image)
         self.get_logger().info(f"tracker {self.cfg}, shots start at {shot_start} -> "
                                f"{self.yaw_pub.topic_name}")
 
     def on_image(self, msg: Image) -> None:
         n = self.cfg.image_size
-        self.take(self.join.add(codecs.stamp_ns(msg), image=codecs.decode_image(msg, n, n)))
-
-    def on_odom(self, msg: Odometry) -> None:
-        odom = codecs.decode_odom(msg)
-        self.take(self.join.add(codecs.stamp_ns(msg), heading=odom.yaw, odom=odom))
+        self.take(codecs.stamp_ns(msg), image=codecs.decode_image(msg, n, n))
 
     def on_info(self, msg: DiagnosticArray) -> None:
         step = codecs.decode_step_info(msg)["step"]
         if isinstance(step, bool) or not isinstance(step, int):
             raise MessageError(f"step {step!r} is not an integer")
-        self.take(self.join.add(codecs.stamp_ns(msg), step=step))
+        self.take(codecs.stamp_ns(msg), step=step)
 
-    def on_shot(self, msg: DiagnosticArray) -> None:
-        """A changed shot command starts a new shot at the next image."""
-        cmd = codecs.decode_shot_command(msg)
-        if cmd != self.command:
-            self.command = cmd
-            self.join.new_shot(0.0)
-            self.get_logger().info(f"new shot: {cmd}")
-
-    def take(self, ready: LaggedImage | None) -> None:
+    def take(self, ns: int, **part: Any) -> None:
         """Track on a complete stamp (restarting at a shot start) and publish its command."""
-        if ready is None:
+        self.join.add(ns, **part)
+        if not self.join.ready(ns):
             return
-        if ready.shot_started or ready.joined_mid_shot:
-            self.restart(ready.image)
-        rate, seen = self.tracker.command(ready.odom.yaw, ready.image)
-        self.yaw_pub.publish(self.encode(rate, ready.ns))
+        parts = self.join.take(ns)
+        if parts.get("step") == 0 or self.last_ns < 0 or ns < self.last_ns:
+            self.restart(parts["image"])
+        self.last_ns = ns
+        rate, seen = self.tracker.command(parts["image"])
+        self.yaw_pub.publish(self.encode(rate, ns))
         self.counts["images"] += 1
         self.counts["lost_images"] += not seen
-        self.publish_status(ready.ns, rate, seen)
+        self.publish_status(ns, rate, seen)
 
     def restart(self, rgb: np.ndarray) -> None:
         """A shot starts on ``rgb``: forget the track; the appearance tracker learns the

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image
 
 from orbit_cli.launch import blocked_run_code, load_profile, set_start_barrier, set_step_period
@@ -22,8 +21,8 @@ from orbit_msgs_py.contract import RELIABLE_QOS, STEP_NS, TOPICS
 from orbit_msgs_py.runtime import STATS_QOS, stats_values
 from orbit_policy.appearance_tracker import AppearanceTracker
 from orbit_policy.bridge import MAVROS_FRAME, OUTPUT_TOPICS
-from orbit_policy.shot import ShotCommand, wrap_angle
-from orbit_policy.tracker import TrackerConfig, YawTracker, make_tracker
+from orbit_policy.shot import wrap_angle
+from orbit_policy.tracker import TrackerConfig, YawTracker, make_tracker, tracker_parameters
 from orbit_policy.tracker_node import tracker_config
 from orbit_sim.env import OrbitEnv
 from orbit_sim.scene import CameraConfig, load_scene
@@ -96,16 +95,16 @@ def test_command_is_the_turn_over_one_frame_period_and_the_state_follows_the_los
     c = column_of(0.3)
     tracker.start(first, (c - 2, SUBJECT_ROWS[0], 5, SUBJECT_ROWS[1] - SUBJECT_ROWS[0]))
     assert YawTracker(CFG).detect(first) is None  # not orange
-    rate, seen = tracker.command(0.1, first)
+    rate, seen = tracker.command(first)
     assert seen and tracker.state == "tracking"
     assert rate == pytest.approx(CFG.yaw_gain * 0.3 / CFG.frame_period, abs=0.1)
     far = dataclasses.replace(CFG, kind="appearance", yaw_gain=10.0)
     clipped = make_tracker(far)
     clipped.start(first, (c - 2, SUBJECT_ROWS[0], 5, SUBJECT_ROWS[1] - SUBJECT_ROWS[0]))
-    assert clipped.command(math.pi - 0.01, first)[0] == pytest.approx(CFG.yaw_rate_max)
+    assert clipped.command(first)[0] == pytest.approx(CFG.yaw_rate_max)
     states, rates = [], []
     for _ in range(CFG.lost_hold_steps + 2):
-        rate, seen = tracker.command(0.0, scene_image(rng, None))
+        rate, seen = tracker.command(scene_image(rng, None))
         assert not seen
         states.append(tracker.state)
         rates.append(rate)
@@ -152,8 +151,8 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
     camera, turned by the node's yaw rates, brings a subject 0.25 rad to the left into the
     centre (the tracker's gate follows the subject within about 12 px per image, so one turn
     moves it less); once the subject is gone the status says holding, then scanning (WARN); a
-    malformed image is dropped and counted; a new shot command restarts the tracker from the
-    operator's box; shutdown leaves a zero yaw rate."""
+    malformed image is dropped and counted; a restarted source (an older stamp) restarts the
+    tracker from the operator's box; no odometry is needed; shutdown leaves a zero yaw rate."""
     bearing0 = 0.25
     c = column_of(bearing0)
     box = f"[{c - 2},{SUBJECT_ROWS[0]},5,{SUBJECT_ROWS[1] - SUBJECT_ROWS[0]}]"
@@ -161,12 +160,10 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
                        "-p", "tracker:=appearance", "-p", "shot_start:=first_image",
                        "-p", f"operator_box:={box}")
     images = ros.node.create_publisher(Image, TOPICS["image"].absolute, TOPICS["image"].qos)
-    odom = ros.node.create_publisher(Odometry, TOPICS["odom"].absolute, TOPICS["odom"].qos)
     spec = TOPICS["tracker_yaw_rate"]
     rates = record(ros, TwistStamped, spec.absolute, spec.qos)
     status = record(ros, DiagnosticArray, "/tracker/status", STATS_QOS)
     assert ros.spin_until(lambda: images.get_subscription_count() > 0
-                          and odom.get_subscription_count() > 0
                           and ros.node.count_publishers(spec.absolute) > 0, START_TIMEOUT), \
         procs.output(node)
     rng = np.random.default_rng(0)
@@ -176,7 +173,6 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
         """Image k with the subject at ``bearing`` from the heading: the commanded rate and
         the status of stamp k (the image is sent again until answered: best effort)."""
         ns = k * STEP_NS
-        odom.publish(codecs.encode_odom(np.zeros(3), yaw, np.zeros(3), ns))
         frame = scene_image(rng, bearing)
         for _ in range(5):
             images.publish(codecs.encode_image(frame, ns))
@@ -210,12 +206,8 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
         str(CFG.lost_hold_steps + 2), str(CFG.lost_hold_steps + 2),
         str(6 + CFG.lost_hold_steps + 2), "1")
     assert last["bad_msgs"] == "1"
-    shot = ros.node.create_publisher(DiagnosticArray, TOPICS["shot_command"].absolute,
-                                     TOPICS["shot_command"].qos)
-    shot.publish(codecs.encode_shot_command(ShotCommand(-6.0, 3.0, 1.0)))
-    assert ros.spin_until(lambda: "new shot" in procs.output(node), 10.0), procs.output(node)
-    yaw = 0.0  # the next shot starts from the operator's box again, and finds the subject
-    rate, values = step(20, bearing0)
+    yaw = 0.0  # a restarted source starts from the operator's box again, and finds the subject
+    rate, values = step(6, bearing0)
     assert (values["state"], values["shots"]) == ("tracking", "2") and rate > 0, values
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
@@ -230,9 +222,17 @@ def test_fly_onboard_profile_waits_for_the_tracker_and_turns_the_camera_by_comma
     assert (sim["cmd_input"], sim["camera_yaw"], sim["mode"]) == ("mavros", "command",
                                                                   "realtime")
     assert sim["wait_for_subscribers"] == 2 and sim["wait_for_command"] is True  # + tracker
-    assert profile.node("tracker").params["frame_period"] == load_scene("paper").dt
+    tracker, paper = profile.node("tracker").params, load_scene("paper")
+    camera = tracker_parameters(paper.camera.tracker_config(paper.dt))
+    assert {k: tracker[k] for k in camera} == camera and camera["frame_period"] == paper.dt
     bridge = profile.node("bridge").params
     assert (bridge["output"], bridge["yaw_source"]) == ("mavros", "tracker")
+    person = "orbit_sim/scenes/suite_visual/person.toml"  # the scene's tracker kind is taken
+    profile = load_profile("fly-onboard")
+    profile.node("sim").params["scene"] = person
+    set_step_period(profile)
+    assert profile.node("tracker").params["tracker"] == load_scene(person).camera.tracker \
+        == "appearance"
 
 
 def test_sim_refuses_a_commanded_camera_yaw_without_the_mavros_input(procs) -> None:

@@ -3,8 +3,9 @@
 # computes it from the camera image (tracker/cmd_yaw_rate), and the bridge sends it as the
 # setpoints' angular z (yaw_source: tracker) with the policy's velocity. policy -> /cmd_vel ->
 # bridge; tracker -> tracker/cmd_yaw_rate -> bridge; bridge -> MAVROS setpoints -> sim.
-# Unshielded, as fly-mavros. tracker.tracker=appearance flies the colour-free tracker, started
-# from the operator's box (tracker.operator_box; default a centred box).
+# Unshielded, as fly-mavros. The launcher gives the tracker the sim scene's camera and tracker
+# kind; tracker.tracker=appearance flies the colour-free tracker in any scene, started from the
+# operator's box (tracker.operator_box; default a centred box).
 description: sim (MAVROS input, commanded camera yaw) + policy + tracker + bridge (mavros, yaw from the tracker), realtime
 until: sim
 nodes:
@@ -23,7 +24,6 @@ nodes:
   tracker:
     module: orbit_policy.tracker_node
     params:
-      tracker: color
       use_sim_time: true
   bridge:
     module: orbit_policy.bridge_node
