@@ -52,7 +52,7 @@ from orbit_sim.generator import SceneSampler
 from orbit_sim.rewards import TERMS
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import SceneConfig, load_scene
-from orbit_sim.shots.base import ShotMix
+from orbit_sim.shots.base import ShotMix, get_shot
 from orbit_trainer.buffer import ReplayBuffer
 from orbit_trainer.config import ConfigError, DDPGConfig, ScaleConfig, TrainConfig
 from orbit_trainer.ddpg import DDPGAgent
@@ -91,8 +91,13 @@ def run_scene(cfg: TrainConfig) -> SceneConfig:
         reward = dataclasses.replace(reward, sigma_smooth=cfg.sigma_smooth)
     jitter = scene.jitter if cfg.jitter is None else cfg.jitter
     scene = dataclasses.replace(scene, reward=reward, jitter=jitter)
-    return scene.with_shot(cfg.radius, cfg.altitude, cfg.speed, cfg.direction,
-                           shot=None if cfg.shot == "mix" else cfg.shot)
+    shot = None if cfg.shot == "mix" else cfg.shot
+    overrides = (cfg.radius, cfg.altitude, cfg.speed, cfg.direction)
+    if shot not in (None, scene.orbit.shot) and overrides == (None,) * 4:
+        # another type than the scene's, without its parameters: the type's example command
+        cmd = get_shot(shot).example(scene)
+        return scene.with_shot(cmd.radius, cmd.altitude, cmd.speed, shot=shot, params=cmd.params)
+    return scene.with_shot(*overrides, shot=shot)
 
 
 def evaluate(agent: DDPGAgent, env: OrbitEnv) -> list[dict[str, Any]]:

@@ -29,7 +29,7 @@ from orbit_sim.shots import SHOTS, get_shot
 from orbit_sim.shots.base import ShotMix, stays_inside, subject_speed
 from orbit_sim.subject import SubjectMotion
 from orbit_trainer.config import TrainConfig, build_configs, load_config_file
-from orbit_trainer.loop import collection_env
+from orbit_trainer.loop import collection_env, run_scene
 from orbit_trainer.shots import MIX, ShotsConfig, trained_on
 
 MOVING = GeneratorConfig(moving_share=0.6)
@@ -220,3 +220,33 @@ def test_the_report_says_what_each_run_trained_on(tmp_path):
         "generated scenes (default generator)")
     assert trained_on(run(TrainConfig(scenes="random", shot="mix", generator=MOVING))) == (
         "generated scenes (moving_share 0.0 -> 0.6)")
+
+
+def test_a_single_shot_type_on_generated_scenes_evaluates_its_example_command() -> None:
+    """``orbit train --shot chase --scenes random`` from an Orbit scene: the evaluation scene
+    flies the Chase's example command (the Orbit's radius is no chase distance)."""
+    scene = run_scene(TrainConfig(scene="paper", shot="chase", scenes="random"))
+    want = get_shot("chase").example(load_scene("paper"))
+    assert (scene.orbit.shot, scene.orbit.radius, scene.orbit.speed) == (
+        "chase", want.radius, want.speed)
+    assert run_scene(TrainConfig(scene="paper", shot="chase", radius=5.0)).orbit.radius == 5.0
+
+
+def test_drawn_chase_approaches_leave_room_for_the_subjects_speed() -> None:
+    rng = np.random.default_rng(0)
+    walking = load_scene("orbit_sim/scenes/shots/chase/walking.toml")
+    limit = min(walking.velocity_limit[:2]) - subject_speed(walking)
+    speeds = [get_shot("chase").draw(rng, walking).speed for _ in range(200)]
+    assert max(speeds) <= limit - 0.25 + 1e-9 and min(speeds) > 0
+    still = load_scene("orbit_sim/scenes/shots/chase/still.toml")
+    assert max(get_shot("chase").draw(rng, still).speed for _ in range(200)) > 2.5
+
+
+def test_a_shot_mix_that_fits_no_drawn_scene_flies_the_scenes_own_shot(caplog) -> None:
+    """No command of the type fits (edge margin larger than the arena): the last drawn scene
+    flies its own (generated) Orbit, with a warning, instead of ending a long run."""
+    scene = load_scene("paper")
+    mix = ShotMix(scene, sampler=lambda rng: scene, shots=("flyby",), edge_margin=1e3)
+    with caplog.at_level("WARNING"):
+        flown = mix(np.random.default_rng(0))
+    assert flown == scene and "no drawn flyby command fits" in caplog.text

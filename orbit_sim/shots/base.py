@@ -10,6 +10,7 @@ the trainer only go through this interface, so a new shot is one new module call
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,6 +22,8 @@ from orbit_policy.shot import ShotCommand, ShotDeclaration, register_shot_type, 
 from orbit_sim.rewards import orbit_reward
 from orbit_sim.scene import RewardConfig, SceneConfig
 from orbit_sim.subject import SubjectState, episode_states
+
+LOG = logging.getLogger(__name__)
 
 
 class ShotReference:
@@ -133,7 +136,8 @@ def get_shot(name: str) -> Shot:
 
 
 MIX_TRIES = 20
-"""Scenes a drawn shot type is tried on before :class:`ShotMix` gives up (RuntimeError)."""
+"""Scenes a drawn shot type is tried on before :class:`ShotMix` flies the last one's own shot
+(the generator's Orbit, valid by construction) instead, with a warning."""
 COMMAND_TRIES = 10
 """Commands drawn per scene before the next scene is tried."""
 
@@ -170,7 +174,9 @@ class ShotMix:
                 if shot.problem(cmd, scene) is None and stays_inside(cmd, scene,
                                                                      self.edge_margin):
                     return self._flying(scene, cmd)
-        raise RuntimeError(f"no drawn {shot.name} command fits {MIX_TRIES} drawn scenes")
+        LOG.warning("no drawn %s command fits %d drawn scenes: flying %s's own shot",
+                    shot.name, MIX_TRIES, scene.name)
+        return scene
 
     @staticmethod
     def _flying(scene: SceneConfig, cmd: ShotCommand) -> SceneConfig:
@@ -190,6 +196,14 @@ def subject_speed(scene: SceneConfig) -> float:
     """The fastest the scene's subject moves (m/s)."""
     path = scene.subject.path
     return 0.0 if path is None else path.speed
+
+
+def drawn_speed(rng: np.random.Generator, scene: SceneConfig, bounds: tuple[float, float],
+                ) -> float:
+    """A speed (m/s) drawn uniformly from ``bounds``, capped 0.25 m/s below what the velocity
+    limit leaves beyond the subject's speed (a shot moving relative to a moving subject)."""
+    high = max(min(bounds[1], min(scene.velocity_limit[:2]) - subject_speed(scene) - 0.25), 0.01)
+    return round(float(rng.uniform(min(bounds[0], high), high)), 2)
 
 
 def ground_speed_problem(needed: float, scene: SceneConfig, what: str) -> str | None:

@@ -21,6 +21,7 @@ from orbit_sim.scene import RewardConfig, SceneConfig
 from orbit_sim.shots.base import (
     ShotReference,
     band_problem,
+    drawn_speed,
     ground_speed_problem,
     register,
     squared_error_reward,
@@ -33,7 +34,8 @@ DRAW_DISTANCE = (4.0, 7.0)
 DRAW_ANGLE_DEG = (-45.0, 45.0)
 """The turns of the chase point about the subject (deg) it draws from."""
 DRAW_APPROACH = (1.0, 3.0)
-"""The approach speeds (m/s) it draws from."""
+"""The approach speeds (m/s) it draws from, capped 0.25 m/s below what the velocity limit
+leaves beyond the subject's speed."""
 
 
 @dataclass(frozen=True)
@@ -100,9 +102,10 @@ class Chase:
 
     def draw(self, rng: np.random.Generator, scene: SceneConfig) -> ShotCommand:
         """A distance, angle and approach speed drawn uniformly from DRAW_*, at the scene's
-        shot altitude."""
+        shot altitude (the approach capped below what the velocity limit leaves beyond the
+        subject's speed: the drone closes in on a moving goal)."""
         return ShotCommand(round(float(rng.uniform(*DRAW_DISTANCE)), 2), scene.orbit.altitude,
-                           round(float(rng.uniform(*DRAW_APPROACH)), 2), self.name,
+                           drawn_speed(rng, scene, DRAW_APPROACH), self.name,
                            (("angle_deg", round(float(rng.uniform(*DRAW_ANGLE_DEG)), 1)),))
 
 

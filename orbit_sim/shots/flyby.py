@@ -21,6 +21,7 @@ from orbit_sim.scene import RewardConfig, SceneConfig
 from orbit_sim.shots.base import (
     ShotReference,
     band_problem,
+    drawn_speed,
     ground_speed_problem,
     register,
     squared_error_reward,
@@ -111,9 +112,7 @@ class Flyby:
         offset = side * round(float(rng.uniform(*DRAW_OFFSET)), 2)
         start = round(float(rng.uniform(*DRAW_START)), 1)
         end = round(float(rng.uniform(*DRAW_END)), 1)
-        high = max(min(DRAW_SPEED[1], min(scene.velocity_limit[:2]) - subject_speed(scene)
-                       - 0.25), 0.01)
-        speed = round(float(rng.uniform(min(DRAW_SPEED[0], high), high)), 2)
+        speed = drawn_speed(rng, scene, DRAW_SPEED)
         return ShotCommand(offset, scene.orbit.altitude, speed, self.name,
                            (("end", end), ("start", start)))
 
