@@ -176,11 +176,16 @@ class Bridge:
             self.yaw_rate = 0.0  # a restarted stream: no rate until the next heading
         self.yaw, self.yaw_stamp, self.heading_t = float(yaw), float(stamp), float(t)
 
-    def on_yaw_rate(self, rate: float, t: float) -> None:
-        """The tracker's yaw rate ``rate`` (rad/s) arrived at ``t``."""
-        if not math.isfinite(rate):
-            raise ValueError(f"yaw rate must be finite, got {rate}")
+    def on_yaw_rate(self, rate: float, t: float, age: float = 0.0) -> bool:
+        """The tracker's yaw rate ``rate`` (rad/s) arrived at ``t``, ``age`` s after its
+        image's stamp; False (not taken) when it is older than ``command_timeout`` already (a
+        backed-up image stream), so it cannot pass for fresh."""
+        if not (math.isfinite(rate) and math.isfinite(age)):
+            raise ValueError(f"yaw rate and age must be finite, got {rate}, {age}")
+        if age > self.cfg.command_timeout:
+            return False
         self.tracker_rate, self.tracker_t = float(rate), float(t)
+        return True
 
     def _fresh(self, arrived: float, t: float) -> bool:
         """Whether what arrived at ``arrived`` will not be older than ``command_timeout``

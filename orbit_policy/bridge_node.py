@@ -14,9 +14,11 @@ the topic ('' = the output's default, :data:`orbit_policy.bridge.OUTPUT_TOPICS`:
 ``yaw_source`` says where the yaw rate (angular z) comes from: ``odom`` (default) the rate of
 the odometry heading, ``tracker`` the tracker node's ``tracker/cmd_yaw_rate`` (TwistStamped,
 its angular z), zero from ``command_timeout`` after the last one on (counted in
-``stale_yaw``, with a throttled warning) while the velocity goes on. TwistStamped
-setpoints are stamped with the node's clock (sim time under ``use_sim_time``). Malformed
-commands, odometry and yaw rates are logged (throttled, truncated) and dropped;
+``stale_yaw``, with a throttled warning) while the velocity goes on; a yaw rate whose image
+stamp is already older than ``command_timeout`` by the node's clock is not taken
+(``late_yaw``). TwistStamped setpoints are stamped with the node's clock (sim time under
+``use_sim_time``). Malformed commands, odometry and yaw rates are logged (throttled,
+truncated) and dropped;
 ``bridge/stats`` (every second) counts what was sent and dropped: ``sent``, ``zeros``,
 ``commands``, ``bad_msgs``, ``stale``, the zeros sent for a stale heading, and ``stale_yaw``,
 the setpoints sent with yaw rate 0 for a stale tracker (the growth of either makes the node's
@@ -87,7 +89,8 @@ class BridgeNode(OrbitNode):
             self.contract_subscription("tracker_yaw_rate", self.on_yaw_rate)
         self.steady_timer(cfg.period, self.on_tick)
         self.steady_timer(STATS_PERIOD_S, self.on_stats)
-        self.counts = {"sent": 0, "zeros": 0, "commands": 0, "stale": 0, "stale_yaw": 0}
+        self.counts = {"sent": 0, "zeros": 0, "commands": 0, "stale": 0, "stale_yaw": 0,
+                       "late_yaw": 0}
         self.get_logger().info(f"bridge {cfg} -> {self.out_pub.topic_name}")
 
     def on_cmd(self, msg: Twist) -> None:
@@ -111,7 +114,9 @@ class BridgeNode(OrbitNode):
         """Take the tracker's yaw rate."""
         try:
             codecs.decode_twist_stamped(msg, BASE_FRAME)
-            self.bridge.on_yaw_rate(codecs.decode_yaw_rate(msg), time.monotonic())
+            age = codecs.ns_to_sec(self.get_clock().now().nanoseconds - codecs.stamp_ns(msg))
+            if not self.bridge.on_yaw_rate(codecs.decode_yaw_rate(msg), time.monotonic(), age):
+                self.counts["late_yaw"] += 1
         except (MessageError, ValueError) as exc:
             self.reject("yaw rate", exc)
 

@@ -165,11 +165,16 @@ def test_yaw_source_tracker_sends_the_trackers_rate_until_it_is_stale(output: st
     assert all(sp.yaw_rate == 0.0 and sp.stale_yaw for t, sp in stream if t >= first_still)
     assert all(np.linalg.norm(sp.linear) == pytest.approx(np.linalg.norm(CMD))
                for _, sp in stream)
-    b.on_yaw_rate(0.3, 1.0)
+    assert b.on_yaw_rate(0.3, 1.0, age=0.1)
     assert b.setpoint(1.0).yaw_rate == 0.3
     with pytest.raises(ValueError):
         b.on_yaw_rate(math.nan, 1.0)
     assert b.setpoint(1.0).yaw_rate == 0.3
+    # the rate of an image already older than command_timeout when it arrives is not taken
+    assert not b.on_yaw_rate(0.9, 1.1, age=0.6)
+    b.on_command(CMD, 1.5)
+    b.on_heading(0.2, 11.9, 1.5)
+    assert b.setpoint(1.1).yaw_rate == 0.3 and b.setpoint(1.5).stale_yaw  # 0.3 ages out
 
 
 def test_yaw_source_odom_is_the_default_and_ignores_the_tracker() -> None:
@@ -423,9 +428,12 @@ def test_bridge_node_turns_at_the_trackers_yaw_rate_until_it_stops(procs, ros) -
     bad = codecs.encode_twist_stamped(np.zeros(3), 0, 0.0)
     bad.twist.angular.z = math.nan
     yaw.publish(bad)
+    late_image = ros.node.get_clock().now().nanoseconds - 2 * 10**9  # 2 s old: not taken
+    yaw.publish(codecs.encode_twist_stamped(np.zeros(3), late_image, 0.9))
     for k in range(6):  # the heading turns at 0.1 rad per step, the tracker asks for 0.6 rad/s
         odom.publish(codecs.encode_odom(np.zeros(3), 0.1 * k, np.zeros(3), k * STEP_NS))
-        yaw.publish(codecs.encode_twist_stamped(np.zeros(3), k * STEP_NS, 0.6))
+        now = ros.node.get_clock().now().nanoseconds  # the images of a live camera
+        yaw.publish(codecs.encode_twist_stamped(np.zeros(3), now, 0.6))
         cmd.publish(codecs.encode_twist(CMD))
         ros.spin_for(0.1)
     tracker_end = time.monotonic()
@@ -435,11 +443,13 @@ def test_bridge_node_turns_at_the_trackers_yaw_rate_until_it_stops(procs, ros) -
         ros.spin_for(0.1)
     turning = [m for t, m in out if t < tracker_end and not is_zero(m.twist)]
     assert turning and turning[-1].twist.angular.z == 0.6
+    assert all(m.twist.angular.z != 0.9 for _, m in out)
     late = [m for t, m in out if t > tracker_end + 0.5]
     assert late and all(m.twist.angular.z == 0.0 and m.twist.linear.x for m in late)
     assert ros.spin_until(lambda: stats and int(stats_values(stats[-1][1])["stale_yaw"]) > 0,
                           3.0)
     assert int(stats_values(stats[-1][1])["bad_msgs"]) == 1
+    assert int(stats_values(stats[-1][1])["late_yaw"]) == 1
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
     assert "no tracker yaw rate for command_timeout" in log
