@@ -99,6 +99,8 @@ class Settable:
     """The node attribute a set value is written to (the node reads it where it uses it)."""
     low: float | None = None
     """The least value a set may give (None: any); a lower one is refused with that reason."""
+    check: Callable[[Any], str | None] | None = None
+    """Why a (coerced) value is refused, or None to accept it (None: no check)."""
 
 
 class NodeStartError(RuntimeError):
@@ -133,7 +135,8 @@ class OrbitNode(Node):
         coerced raises :class:`NodeStartError` naming the parameter. The parameter is read-only
         (rclpy refuses a set with the reason "parameter is read-only") unless ``dynamic`` says
         how it applies: then a set at run time is coerced the same way, checked against
-        ``dynamic.low`` (refused with the reason otherwise) and, once rclpy has stored it,
+        ``dynamic.low`` and ``dynamic.check`` (refused with the reason otherwise) and, once
+        rclpy has stored it,
         written to the attribute ``dynamic.attr``, so the node uses it at once.
         """
         numeric = isinstance(default, float) or (
@@ -178,6 +181,10 @@ class OrbitNode(Node):
                 if how.low is not None and value < how.low:
                     return SetParametersResult(successful=False,
                                                reason=f"{p.name} must be >= {how.low:g}")
+                problem = how.check(value) if how.check is not None else None
+                if problem is not None:
+                    return SetParametersResult(successful=False,
+                                               reason=clip_text(f"{p.name}: {problem}"))
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:

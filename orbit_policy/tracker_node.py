@@ -14,12 +14,14 @@ per image: run the camera at the policy's rate (the scene's ``dt``), or scale th
 
 A shot start restarts the tracker: its track is forgotten, and the appearance tracker learns
 the subject from the operator's box on that image (``operator_box`` [x, y, w, h] px; empty = a
-centred box of ``operator_box_size``). ``shot_start`` says when shots start, as for the policy
-node: ``step_info`` (the sim) at each step 0 of ``/orbit/step_info``, whose message of the
-image's stamp is then also waited for; ``first_image`` (a drone) at the first image only. In
-both, the first image the node sees and one older than the last (a restarted source) start a
-shot too. A changed shot command does not restart it: as in the sim, the camera keeps the
-subject it follows through the new shot.
+centred box of ``operator_box_size``). ``operator_box`` is dynamic: the operator reframes by
+setting it (``ros2 param set /orbit_tracker operator_box "[40, 30, 6, 14]"``; a box that does
+not fit the image is refused with the reason), which starts a shot on the next image.
+``shot_start`` says when shots start, as for the policy node: ``step_info`` (the sim) at
+each step 0 of ``/orbit/step_info``, whose message of the image's stamp is then also waited
+for; ``first_image`` (a drone) at the first image only. In both, the first image the node sees
+and one older than the last (a restarted source) start a shot too. A changed shot command does
+not restart it: as in the sim, the camera keeps the subject it follows through the new shot.
 
 ``tracker/status`` (DiagnosticArray stamped like the image, level OK while tracking, WARN while
 holding or scanning) says per image what the tracker did: ``state`` (``tracking``,
@@ -48,7 +50,14 @@ from sensor_msgs.msg import Image
 
 from orbit_msgs_py import codecs
 from orbit_msgs_py.names import BASE_FRAME
-from orbit_msgs_py.runtime import NodeStartError, OrbitNode, run, stats_message, wait_for_acks
+from orbit_msgs_py.runtime import (
+    NodeStartError,
+    OrbitNode,
+    Settable,
+    run,
+    stats_message,
+    wait_for_acks,
+)
 from orbit_msgs_py.stamp_join import StampJoin
 from orbit_msgs_py.validate import MessageError
 from orbit_policy.shot import SHOT_STARTS
@@ -78,9 +87,13 @@ class TrackerNode(OrbitNode):
 
     def __init__(self) -> None:
         super().__init__("orbit_tracker")
+        box = Settable("operator_box", check=self.box_problem)
         values = {f.name: self.param(PARAM_NAMES.get(f.name, f.name), f.default,
-                                     f"TrackerConfig.{f.name} (orbit_policy/tracker.py)")
+                                     f"TrackerConfig.{f.name} (orbit_policy/tracker.py)",
+                                     dynamic=box if f.name == "operator_box" else None)
                   for f in dataclasses.fields(TrackerConfig)}
+        self.operator_box = values["operator_box"]
+        """The operator's box as last set (a set at run time starts a shot on it)."""
         shot_start = self.param("shot_start", "step_info", f"when a shot starts (the tracker "
                                 f"restarts), one of {SHOT_STARTS}")
         if shot_start not in SHOT_STARTS:
@@ -120,7 +133,11 @@ class TrackerNode(OrbitNode):
         if not self.join.ready(ns):
             return
         parts = self.join.take(ns)
-        if parts.get("step") == 0 or self.last_ns < 0 or ns < self.last_ns:
+        box = tuple(self.operator_box or ())
+        reframed = box != self.cfg.operator_box
+        if reframed:  # the operator drew a new box: a shot starts on it
+            self.cfg = dataclasses.replace(self.cfg, operator_box=box)
+        if reframed or parts.get("step") == 0 or self.last_ns < 0 or ns < self.last_ns:
             self.restart(parts["image"])
         self.last_ns = ns
         rate, seen = self.tracker.command(parts["image"])
@@ -128,6 +145,14 @@ class TrackerNode(OrbitNode):
         self.counts["images"] += 1
         self.counts["lost_images"] += not seen
         self.publish_status(ns, rate, seen)
+
+    def box_problem(self, value: Any) -> str | None:
+        """Why ``value`` cannot be the operator's box (None: it can)."""
+        try:
+            tracker_config({**dataclasses.asdict(self.cfg), "operator_box": value})
+        except ValueError as exc:
+            return str(exc)
+        return None
 
     def restart(self, rgb: np.ndarray) -> None:
         """A shot starts on ``rgb``: forget the track; the appearance tracker learns the

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import Image
 
 from orbit_cli.launch import blocked_run_code, load_profile, set_start_barrier, set_step_period
@@ -209,6 +211,25 @@ def test_tracker_node_turns_toward_a_non_orange_subject_and_reports_its_loss(pro
     yaw = 0.0  # a restarted source starts from the operator's box again, and finds the subject
     rate, values = step(6, bearing0)
     assert (values["state"], values["shots"]) == ("tracking", "2") and rate > 0, values
+    # the operator reframes at run time: a box off the image is refused, a good one starts a
+    # shot on the next image
+    setter = ros.node.create_client(SetParameters, "/orbit_tracker/set_parameters")
+    assert ros.spin_until(setter.service_is_ready, START_TIMEOUT)
+
+    def set_box(box: list[int]) -> SetParameters.Response:
+        value = ParameterValue(type=ParameterType.PARAMETER_INTEGER_ARRAY, integer_array_value=box)
+        future = setter.call_async(SetParameters.Request(
+            parameters=[Parameter(name="operator_box", value=value)]))
+        assert ros.spin_until(future.done, 10.0)
+        return future.result().results[0]
+
+    refused = set_box([80, 0, 10, 10])
+    assert not refused.successful and "operator_box" in refused.reason, refused
+    c = column_of(-0.2)
+    assert set_box([c - 2, SUBJECT_ROWS[0], 5, SUBJECT_ROWS[1] - SUBJECT_ROWS[0]]).successful
+    yaw = 0.0
+    rate, values = step(20, -0.2)
+    assert (values["state"], values["shots"]) == ("tracking", "3") and rate < 0, values
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
     assert rates[-1][1].twist.angular.z == 0.0 and "blocked" not in log
