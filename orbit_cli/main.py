@@ -537,8 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --recurrent: warm-up steps before them (at most back to the "
                         "episode start; >= max_steps gives the whole history)")
     t.add_argument("--from-start", action="store_true", default=None,
-                   help="with --recurrent: train windows of --seq-len steps from the episode "
-                        "start (the whole history), without burn-in")
+                   help="with --recurrent: train the first --seq-len steps of an episode, "
+                        "from its start, without burn-in (--seq-len >= max_steps: the whole "
+                        "history)")
     t.add_argument("--eval-every", type=int)
     t.add_argument("--checkpoint-every", type=int)
     t.add_argument("--torch-threads", type=int)

@@ -114,7 +114,8 @@ class DDPGConfig:
 
     from_start: bool = False
     """Recurrent nets only: train windows that start at their episode's first step (no
-    burn-in), so that the recurrent state learns from the whole history. The Orbit reference
+    burn-in) and hold its first ``seq_len`` steps; with ``seq_len`` at least the episode
+    length the recurrent state learns from the whole history. The Orbit reference
     q_d(t) moves with time: how far the UAV lags it is only known by integrating since the
     shot started, which windows from a zero state in mid-episode cannot teach."""
 

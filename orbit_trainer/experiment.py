@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from orbit_mpc.teacher import MPCTeacher
+from orbit_policy.checkpoint import read_policy_file
 from orbit_policy.config import PolicyConfig
 from orbit_policy.controller import DEFAULT_CHECKPOINT, PolicyController
 from orbit_sim.env import OrbitEnv
@@ -74,6 +75,18 @@ def run_trainings(cfg: ExperimentConfig | GeneralConfig, specs: list[RunSpec] | 
             print(f"{status}: {spec.name} seed {spec.seed} in {time.time() - t0:.0f} s",
                   flush=True)
     return walls
+
+
+def checkpointed(run: Path) -> tuple[int, dict[str, Any] | None]:
+    """The episode of a run directory's last checkpoint (0 without one: what a resumed run
+    goes on from) and its episodes.csv row (None if not logged). The log may hold a few later
+    episodes, which a kill cut off before their checkpoint and a resumed run writes again."""
+    ckpt = run / "last.safetensors"
+    if not ckpt.exists():
+        return 0, None
+    episode = int(read_policy_file(ckpt)[1]["training"]["episode"])
+    rows = [r for r in read_csv(run / "episodes.csv") if r["episode"] == episode]
+    return episode, (rows[-1] if rows else None)
 
 
 def read_csv(path: Path) -> list[dict[str, Any]]:
@@ -237,14 +250,11 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
         ckpt = d / "last.safetensors"
         if not ckpt.exists():
             continue
-        state = read_csv(d / "episodes.csv")
-        done = int(state[-1]["episode"]) if state else 0
+        done, row = checkpointed(d)
         complete = done >= spec.episodes
         run_info[f"{spec.name}/seed{spec.seed}"] = {
             "episodes": done, "budget": spec.episodes, "complete": complete,
-            "wall_s": state[-1]["wall_s"] if state else None,
-            "env_steps": state[-1]["env_steps"] if state else None,
-            "updates": state[-1]["updates"] if state else None,
+            **{k: row[k] if row else None for k in ("wall_s", "env_steps", "updates")},
             "config": run_settings(d / "config.json")}
         copy_logs(d, out / "logs" / spec.name / f"seed{spec.seed}")
         if not complete:

@@ -41,6 +41,7 @@ from orbit_sim.rollout import run_episode
 from orbit_sim.scene import load_scene
 from orbit_trainer.config import RunSpec, integer
 from orbit_trainer.experiment import (
+    checkpointed,
     copy_logs,
     eval_controller,
     read_csv,
@@ -256,19 +257,11 @@ class GeneralConfig:
         return out
 
 
-def episodes_done(run: Path) -> int:
-    """Training episodes a run directory has logged (0 for none)."""
-    rows = read_csv(run / "episodes.csv")
-    return int(rows[-1]["episode"]) if rows else 0
-
-
 def pending(cfg: GeneralConfig) -> list[RunSpec]:
-    """The runs still to train: a run directory with its whole budget and a checkpoint is
-    reused as it is, any other is started or resumed."""
+    """The runs still to train: a run directory whose last checkpoint holds its whole budget
+    is reused as it is, any other is started or resumed."""
     runs = Path(cfg.runs)
-    return [s for s in cfg.specs()
-            if not ((s.directory(runs) / "last.safetensors").exists()
-                    and episodes_done(s.directory(runs)) >= s.episodes)]
+    return [s for s in cfg.specs() if checkpointed(s.directory(runs))[0] < s.episodes]
 
 
 TARGETS = (("ratio_to_mpc", "dev suite ratio to MPC ≥ 0.9"),
@@ -314,16 +307,14 @@ def evaluate_run(cfg: GeneralConfig, spec: RunSpec, reference: Reference, env: O
     name = spec.directory(Path(".")).as_posix()
     write_suite(suite, out / "suite" / name)
     paper = eval_controller(env, ctrl)
-    state = read_csv(d / "episodes.csv")
+    done, logged = checkpointed(d)
     curve = read_csv(d / "suite_eval.csv")
     copy_logs(d, out / "logs" / name)
     if (d / "suite_eval.csv").exists():
         shutil.copyfile(d / "suite_eval.csv", out / "logs" / name / "suite_eval.csv")
     scenes = list(suite["scenes"].values())
     row = {"run": name, "variant": spec.name, "seed": spec.seed,
-           "episodes": episodes_done(d), "budget": spec.episodes,
-           "checkpoint_episode": ctrl.meta.get("training", {}).get("episode"),
-           "complete": episodes_done(d) >= spec.episodes,
+           "episodes": done, "budget": spec.episodes, "complete": done >= spec.episodes,
            **{k: suite[k] for k in ("ratio_to_mpc", "min_scene_ratio", "collisions",
                                     "early_ends", "mean_reward", "radius_rmse_m",
                                     "altitude_rmse_m", "orbit_not_reached", "visible_share")},
@@ -334,8 +325,8 @@ def evaluate_run(cfg: GeneralConfig, spec: RunSpec, reference: Reference, env: O
                                                "orbit_not_reached")}
                          for n, r in suite["scenes"].items()},
            **{f"paper_{st}": r.metrics["mean_reward"] for st, r in paper.items()},
-           "train_wall_s": state[-1]["wall_s"] if state else None,
-           "env_steps": state[-1]["env_steps"] if state else None,
+           "train_wall_s": logged["wall_s"] if logged else None,
+           "env_steps": logged["env_steps"] if logged else None,
            "suite_eval_wall_s": float(sum(r["wall_s"] for r in curve)),
            "curve": [{k: r[k] for k in SUITE_FIELDS} for r in curve],
            "config": run_settings(d / "config.json")}
@@ -379,8 +370,8 @@ def plot_curve(rows: list[dict[str, Any]], out: Path) -> None:
             line = ax.plot(*zip(*pts, strict=True), marker="o", ms=3,
                            ls="-" if r["variant"] == MAIN else "--",
                            label=r["run"])[0] if pts else None
-            if r["checkpoint_episode"] is not None and r[key] is not None:
-                ax.plot(r["checkpoint_episode"], r[key], marker="*", ms=11, ls="none",
+            if r[key] is not None:
+                ax.plot(r["episodes"], r[key], marker="*", ms=11, ls="none",
                         color=line.get_color() if line else None,
                         label=f"{r['run']}: report's checkpoint")
         ax.axhline(level, color="tab:green", ls=":", label=f"target {level}")
@@ -523,9 +514,7 @@ def render_readme(cfg: GeneralConfig, res: dict[str, Any]) -> str:
               "altitude RMSE | paper [0, 0] | paper [0, 20] | training wall | suite evals wall |",
               "|" + "---|" * 14]
     for r in rows:
-        ckpt = r["checkpoint_episode"]
-        at = "" if ckpt in (None, r["episodes"]) else f" (checkpoint of ep. {ckpt})"
-        lines.append(f"| {r['run']} | {r['episodes']} / {r['budget']}{at} | "
+        lines.append(f"| {r['run']} | {r['episodes']} / {r['budget']} | "
                      f"{_f(r['ratio_to_mpc'])} | {_f(r['min_scene_ratio'])} | "
                      f"{r['collisions']} | {r['early_ends']} | {_f(r['radius_rmse_m'], 2)} | "
                      f"{_f(r['worst_radius_rmse_m'], 2)} | {_f(r['altitude_rmse_m'], 2)} | "

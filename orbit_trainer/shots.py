@@ -34,7 +34,6 @@ from orbit_trainer.experiment import run_trainings
 from orbit_trainer.general import (
     GeneralConfig,
     SuiteCurveConfig,
-    episodes_done,
     mpc_reference,
     pending,
 )
@@ -145,8 +144,8 @@ def evaluate(cfg: ShotsConfig, spec: RunSpec, out: Path) -> dict[str, Any]:
         if shot == "orbit" and "walking" in r["scenes"]:
             suites[shot]["walking_radius_rmse_m"] = r["scenes"]["walking"]["radius_rmse_m"]
     return {"run": name, "variant": spec.name, "seed": spec.seed,
-            "trained_on": trained_on(d), "episodes": episodes_done(d), "budget": spec.episodes,
-            "complete": episodes_done(d) >= spec.episodes, "suites": suites}
+            "trained_on": trained_on(d), "episodes": done, "budget": spec.episodes,
+            "complete": done >= spec.episodes, "suites": suites}
 
 
 def trained_on(run: Path) -> str:

@@ -69,3 +69,16 @@ def test_trial_tables_regenerate_from_the_archives() -> None:
     assert len(printed) == 5 and all(t.count("\n") > 10 for t in printed)
     readme = (trials / "README.md").read_text()
     assert [t for t in printed if t not in readme] == []
+
+
+def test_every_train_config_in_the_docs_and_results_loads(tmp_path: Path) -> None:
+    from orbit_trainer.config import build_configs, load_config_file
+
+    blocks = [b for page in PAGES
+              for b in re.findall(r"^```yaml\n(.*?)^```", page.read_text(), re.M | re.S)]
+    assert blocks, "the docs show an orbit train --config file"
+    for i, block in enumerate(blocks):
+        (tmp_path / f"block{i}.yaml").write_text(block)
+    files = [*tmp_path.glob("*.yaml"), *(REPO / "results").rglob("*.yaml")]
+    for path in files:  # ConfigError or ValueError on a bad section, key or value
+        build_configs(load_config_file(path), {})
