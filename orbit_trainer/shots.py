@@ -30,7 +30,7 @@ from orbit_policy.controller import PolicyController
 from orbit_sim.generator import GeneratorConfig
 from orbit_sim.shot_suite import SHOT_SUITES
 from orbit_trainer.config import SCENE_MODES, RunSpec, integer
-from orbit_trainer.experiment import run_trainings
+from orbit_trainer.experiment import checkpointed, run_trainings
 from orbit_trainer.general import (
     GeneralConfig,
     SuiteCurveConfig,
@@ -130,6 +130,7 @@ def evaluate(cfg: ShotsConfig, spec: RunSpec, out: Path) -> dict[str, Any]:
     """A run's last checkpoint on each of its variant's suites; its row of the report."""
     d = spec.directory(Path(cfg.runs))
     ctrl = PolicyController.from_checkpoint(d / "last.safetensors")
+    done = checkpointed(d)[0]
     name = spec.directory(Path(".")).as_posix()
     suites = {}
     for shot in cfg.variants()[spec.name]:

@@ -144,7 +144,7 @@ def test_a_tiny_experiment_writes_its_report_reuses_the_mpc_cache_and_resumes_as
         assert int(curve[1]["env_step"]) > int(curve[0]["env_step"]) > 0
     r0 = result["runs"][0]
     assert [r["run"] for r in result["runs"]] == ["seed0", "seed1"] and r0["complete"]
-    assert [c["episode"] for c in r0["curve"]] == [1.0, 2.0] and r0["checkpoint_episode"] == 2
+    assert [c["episode"] for c in r0["curve"]] == [1.0, 2.0] and r0["episodes"] == 2
     assert set(r0["per_scene"]) == {"open14", "radius4"}
     text = (out / "README.md").read_text()
     assert "## Targets of issue 12" in text and "| dev suite ratio to MPC ≥ 0.9 |" in text
@@ -172,3 +172,10 @@ def test_a_tiny_experiment_writes_its_report_reuses_the_mpc_cache_and_resumes_as
     partial = general.report(longer)
     assert partial["installed"] is None and not partial["runs"][0]["complete"]
     assert "**Runs still training** (seed0, seed1)" in (out / "README.md").read_text()
+    # A kill after an episode's log row but before its checkpoint: the run is judged by the
+    # checkpoint (2 episodes), so it is resumed, not counted complete.
+    log = runs / "seed0" / "episodes.csv"
+    last = log.read_text().splitlines()[-1].split(",")
+    log.write_text(log.read_text() + ",".join(["3", *last[1:]]) + "\n")
+    assert [s.seed for s in pending(longer)] == [0, 1]
+    assert general.report(longer)["runs"][0]["episodes"] == 2
