@@ -157,7 +157,8 @@ class ActorTrainer(Trainer):
         self.restarts_before = 0
         """Actor restarts of the run before this session (its actors start afresh)."""
         self._received = 0
-        self.teacher_fallbacks = 0
+        self.fallbacks = [0] * n
+        """MPC fallbacks in each actor's open episode (its chunks received so far)."""
         self._turn = 0
         self._session = 0
         self._weights: Any = None
@@ -215,6 +216,7 @@ class ActorTrainer(Trainer):
         log.warning("actor %d %s: its partial episode (%d steps received) is dropped (%d so "
                     "far)", i, why, len(self.pending[i]), self.dropped_episodes)
         self.pending[i] = []
+        self.fallbacks[i] = 0
         self.open_seed[i] = None
 
     def receive(self, i: int) -> Chunk | None:
@@ -251,7 +253,7 @@ class ActorTrainer(Trainer):
         self.failing_since[i] = None
         self.open_seed[i] = None if chunk.stats else chunk.seed
         self.pending[i].extend(chunk.steps)
-        self.teacher_fallbacks += chunk.teacher_fallbacks
+        self.fallbacks[i] += chunk.teacher_fallbacks
         self.submit(i)
         return chunk
 
@@ -287,7 +289,8 @@ class ActorTrainer(Trainer):
             self.guard.store(self.buffer, *step, first=j == 0)
         self.pending[i] = []
         elapsed = time.perf_counter() - t0
-        row = self.episode_row(chunk.stats, losses, elapsed, update_s, self.teacher_fallbacks)
+        row = self.episode_row(chunk.stats, losses, elapsed, update_s, self.fallbacks[i])
+        self.fallbacks[i] = 0
         row["steps_per_s"] = received / elapsed  # every actor's steps, not this episode's
         row.update(dropped_episodes=self.dropped_episodes, dropped_steps=self.dropped_steps,
                    actor_restarts=self.restarts_before + sum(self.deaths))

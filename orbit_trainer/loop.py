@@ -514,6 +514,7 @@ class Trainer:
         losses = LossLog()
         t0 = time.perf_counter()
         update_s = 0.0
+        fallbacks = self.teacher.mpc.stats.get("fallbacks", 0)
         done = False
         while not done:
             step, info = collect_step(self.agent, self.teacher, self.env, obs, info)
@@ -526,12 +527,13 @@ class Trainer:
             obs = step.next_obs
             done = step.terminated or step.truncated
         return self.episode_row(stats, losses, time.perf_counter() - t0, update_s,
-                                self.teacher.mpc.stats.get("fallbacks", 0))
+                                self.teacher.mpc.stats.get("fallbacks", 0) - fallbacks)
 
     def episode_row(self, stats: EpisodeStats, losses: LossLog, elapsed: float,
                     update_s: float, teacher_fallbacks: int) -> dict[str, Any]:
         """Count a finished episode of ``stats.steps`` env steps (``elapsed`` wall seconds, of
-        which ``update_s`` in updates) and return its log row."""
+        which ``update_s`` in updates, ``teacher_fallbacks`` MPC fallbacks) and return its log
+        row."""
         self.episode += 1
         self.env_steps += stats.steps
         self.wall_s += elapsed

@@ -108,3 +108,20 @@ def test_a_run_with_nothing_to_train_keeps_its_prefilled_buffer(short_scene, tmp
     assert len(ReplayBuffer.load(tmp_path / "run" / "buffer.npz")) == 3
     resumed = make(short_scene, tmp_path / "run", episodes=1)
     assert resumed.prepare() and len(resumed.buffer) == 3
+
+
+def test_teacher_fallbacks_are_counted_per_episode(short_scene, tmp_path):
+    trainer = make(short_scene, tmp_path / "run", episodes=3)
+    solve = trainer.teacher.act
+
+    def falling_back(*args, **kwargs):  # every solve counted as a fallback
+        stats = trainer.teacher.mpc.stats
+        stats["fallbacks"] = stats.get("fallbacks", 0) + 1
+        return solve(*args, **kwargs)
+
+    trainer.teacher.act = falling_back
+    trainer.train(progress=False)
+    log = rows(tmp_path / "run" / "episodes.csv")
+    counted = [int(r["teacher_fallbacks"]) for r in log]
+    assert all(c >= int(r["steps"]) for c, r in zip(counted, log, strict=True))
+    assert sum(counted) == trainer.teacher.mpc.stats["fallbacks"]  # each episode's own, not a sum
