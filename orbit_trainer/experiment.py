@@ -465,6 +465,7 @@ def render_readme(cfg: ExperimentConfig, result: dict[str, Any], starts: list[st
     lines += [f"- {name}: `{args}`" for name, args in commands.items()]
     m = result["machine"]
     lines += ["", f"Machine: {m['platform']}, {m['cpus']} CPUs, Python {m['python']}, no GPU. "
-              "Wall time is the training loop's own time (collection + updates + evals), "
+              "Wall time is the training loop's own time "
+              "(collection + updates; the periodic evaluations not counted), "
               f"{cfg.jobs} runs in parallel, one torch thread each.", ""]
     return "\n".join(lines)

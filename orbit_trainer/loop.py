@@ -183,10 +183,12 @@ def write_actor(path: Path, agent: DDPGAgent, scene: dict[str, Any], seed: int, 
 def write_checkpoint(out: Path, agent: DDPGAgent, buffer: ReplayBuffer | None,
                      scene: dict[str, Any], seed: int, progress: dict[str, Any]) -> bool:
     """Atomically write buffer.npz (unless ``buffer`` is None), state.pt (the agent, the
-    ``progress`` counters episode, env_steps, best_score, wall_s, env_rng and the torch RNG)
-    and last.safetensors; False (logged) when the state holds a non-finite weight or value,
-    and then none of the three files is touched."""
-    state = {"agent": agent.state_dict(), **progress, "torch_rng": torch.get_rng_state()}
+    ``progress`` counters episode, env_steps, best_score, wall_s, env_rng, the torch RNG and
+    the episodes the buffer has started, which pair the two files on resume) and
+    last.safetensors; False (logged) when the state holds a non-finite weight or value, and
+    then none of the three files is touched."""
+    state = {"agent": agent.state_dict(), **progress, "torch_rng": torch.get_rng_state(),
+             "buffer_episodes": None if buffer is None else buffer.next_episode}
     try:
         check_finite(state)
     except NonFiniteError as exc:
@@ -418,7 +420,8 @@ class Trainer:
         self.teacher: MPCTeacher | None = None
         if self.collects_locally:
             self.env, self.teacher = collection_env(cfg, self.scene, policy.shots or None)
-        self.eval_env = OrbitEnv(self.scene, shots=policy.shots or None)
+        nominal = dataclasses.replace(self.scene, jitter=0.0)  # evaluated on the file's layout
+        self.eval_env = OrbitEnv(nominal, shots=policy.shots or None)
         self.agent = DDPGAgent(policy, ddpg, seed=cfg.seed, device=device)
         self.buffer = ReplayBuffer(ddpg.buffer_size,
                                    self.eval_env.observation_space["image"].shape,
@@ -461,6 +464,14 @@ class Trainer:
         self._first_reset = False
         if (self.out / "buffer.npz").exists():
             self.buffer = load_buffer(self.out / "buffer.npz", self.policy)
+            saved = state.get("buffer_episodes")  # None: not saved with it (or an older run)
+            if saved is not None and saved != self.buffer.next_episode:
+                log.warning("%s holds %d episodes, state.pt was saved with %d: a kill between "
+                            "the two writes; resuming with the buffer as it is", self.out /
+                            "buffer.npz", self.buffer.next_episode, saved)
+        elif self.cfg.save_buffer:
+            log.warning("%s: no buffer.npz beside state.pt; resuming with an empty replay "
+                        "buffer", self.out)
         return True
 
     def checkpoint(self) -> None:
