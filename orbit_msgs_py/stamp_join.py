@@ -22,10 +22,16 @@ caller takes one:
   newer than it (of the old run) are dropped (``dropped["restart"]``), ``restarts`` counts it,
   and joining starts over from that stamp (:meth:`StampJoin.restart` does it for a caller
   that tells a restart by a part's value, as the trainer's assembler by a step-0 info).
+
+A drone's camera and flight controller stamp their messages apart, so onboard an image has no
+odometry of its exact stamp. :class:`NearestStamp` pairs each stamp of one stream with the
+value of another stream nearest it within a tolerance (message_filters' ApproximateTime for
+two topics, with the faster one cached); equal stamps, as the sim's, always pair exactly.
 """
 
 from __future__ import annotations
 
+import bisect
 from collections import Counter
 from collections.abc import Iterable
 from typing import Any
@@ -114,3 +120,69 @@ class StampJoin:
         self.dropped["restart"] += len(newer)
         self.restarts += 1
         self.last = -1
+
+
+class NearestStamp:
+    """Pairs stamps (the images') with the cached value (odometry) of the nearest stamp within
+    ``tolerance_ns``, values arriving in stamp order.
+
+    :meth:`want` answers a stamp at once with the nearest value known when one at or after it
+    is in (nothing nearer can come) or when the latest value before it lies within the
+    tolerance (the latest odometry: no wait); otherwise the stamp waits, and :meth:`add`
+    answers it with the first value at or after it. A stamp whose nearest value is farther
+    than the tolerance is counted in ``unmatched`` and never answered. ``keep`` values are
+    cached and ``max_waiting`` stamps wait (the oldest beyond it unmatched). A value older
+    than the latest (or a stamp older than the whole cache) means its source restarted: the
+    cache starts over.
+    """
+
+    def __init__(self, tolerance_ns: int, keep: int = 64, max_waiting: int = 16) -> None:
+        if tolerance_ns < 0 or keep < 1 or max_waiting < 1:
+            raise ValueError(f"need tolerance_ns >= 0, keep >= 1 and max_waiting >= 1, got "
+                             f"{tolerance_ns}, {keep}, {max_waiting}")
+        self.tolerance_ns, self.keep, self.max_waiting = tolerance_ns, keep, max_waiting
+        self.unmatched = 0
+        """Stamps no value came near enough to."""
+        self._stamps: list[int] = []
+        self._values: list[Any] = []
+        self._waiting: list[int] = []
+
+    def want(self, ns: int) -> Any | None:
+        """The value paired with stamp ``ns``, or None (it waits, or is unmatched)."""
+        if self._stamps and ns < self._stamps[0] - self.tolerance_ns:
+            self._clear()  # older than everything cached: the stamps began again
+        i = bisect.bisect_left(self._stamps, ns)
+        if i < len(self._stamps) or (i and ns - self._stamps[i - 1] <= self.tolerance_ns):
+            return self._nearest(ns, i)
+        self._waiting.append(ns)
+        if len(self._waiting) > self.max_waiting:
+            self._waiting.pop(0)
+            self.unmatched += 1
+        return None
+
+    def add(self, ns: int, value: Any) -> list[tuple[int, Any]]:
+        """Cache ``value`` of stamp ``ns``; the waiting stamps it settles, each with its value
+        (unmatched ones left out)."""
+        if self._stamps and ns < self._stamps[-1]:
+            self._clear()
+        self._stamps.append(ns)
+        self._values.append(value)
+        if len(self._stamps) > self.keep:
+            del self._stamps[0], self._values[0]
+        settled = [w for w in self._waiting if w <= ns]
+        self._waiting = [w for w in self._waiting if w > ns]
+        paired = ((w, self._nearest(w, bisect.bisect_left(self._stamps, w))) for w in settled)
+        return [(w, v) for w, v in paired if v is not None]
+
+    def _nearest(self, ns: int, i: int) -> Any | None:
+        """The value nearest ``ns`` among the cached ones around index ``i`` (bisect's), if
+        within the tolerance; else counted unmatched."""
+        near = min((j for j in (i - 1, i) if 0 <= j < len(self._stamps)),
+                   key=lambda j: abs(self._stamps[j] - ns))
+        if abs(self._stamps[near] - ns) > self.tolerance_ns:
+            self.unmatched += 1
+            return None
+        return self._values[near]
+
+    def _clear(self) -> None:
+        self._stamps, self._values, self._waiting = [], [], []

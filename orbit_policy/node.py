@@ -3,10 +3,12 @@ inference node).
 
 It subscribes to exactly the topics of its policy's inputs (``PolicyConfig.inputs``, the
 ``topics`` of :data:`orbit_policy.observation.OBSERVATION`): the image always; ``/odom`` for
-``shot_lag``, ``altitude``, ``velocity`` and ``heading`` (joined with the image by exact
-stamp); ``/orbit/step_info`` for ``shot_lag`` with ``shot_start:=step_info``; the latched
-``/orbit/shot`` for ``shot`` and ``shot_type``. The shot command is state, not per stamp: until
-one arrives the policy flies the shot of its scene; a command its scene cannot fly (an Orbit's
+``shot_lag``, ``altitude``, ``velocity`` and ``heading`` (each image paired with the odometry
+nearest its stamp within ``odom_tolerance``: exactly in the sim, where both carry the step's
+stamp; onboard the flight controller's latest); ``/orbit/step_info`` for ``shot_lag`` with
+``shot_start:=step_info``; the latched ``/orbit/shot`` for ``shot`` and ``shot_type``. The
+shot command is state, not per stamp: until one arrives the policy flies the shot of its
+scene; a command its scene cannot fly (an Orbit's
 v^2/|r| > accel_max, altitude outside the band) is logged and dropped, and so is, for a
 ``shot_type`` policy, one of a type or parameter its checkpoint does not declare
 (``PolicyConfig.shots``: the node knows no shot module, it decodes the types its policy
@@ -32,7 +34,7 @@ A policy with ``shot_lag`` also needs the onboard shot-lag estimate of each imag
 (:class:`orbit_policy.shot.ShotProgress`: ``shot_omega`` times the shot clock minus the
 heading turned since the shot started; a shot command sets ``shot_omega`` anew). The node
 takes the heading from ``/odom`` (its orientation is the camera heading) and acts on an image
-once the odometry of its stamp is in. Parameter ``shot_start`` says when a shot starts:
+once its odometry is in. Parameter ``shot_start`` says when a shot starts:
 ``step_info`` (the sim) at each step 0 of ``/orbit/step_info``, whose message of the image's
 stamp is then also waited for; ``first_image`` (a drone) at the first image, and again after a
 failsafe or a restarted stream. ``shot_omega`` (rad/s, > 0 counter-clockwise; 0 = that of the
@@ -40,8 +42,9 @@ orbit in the policy's scene) is the angular speed of the shot's reference. The l
 the stats as ``shot_lag``; no shot-lag input is ever taken from the subject's position.
 
 Failsafe, on the wall clock so that it also fires when the sim (and sim time) stops: once an
-image has been seen, no new image for ``failsafe_periods * frame_period`` makes the node
-publish a zero Twist every frame period with a throttled warning; the next image resumes
+image has been seen, no image acted on for ``failsafe_periods * frame_period`` (none came, or
+none is complete: its odometry or step info missing) makes the node publish a zero Twist every
+frame period with a throttled warning that says which; the next image acted on resumes
 control with a fresh recurrent state. Malformed images are logged and dropped.
 
 Parameter ``backend``: ``torch`` (default) runs the actor of the policy file ``checkpoint``;
@@ -74,6 +77,7 @@ from orbit_msgs_py.runtime import (
     run,
     stats_message,
 )
+from orbit_msgs_py.stamp_join import NearestStamp
 from orbit_msgs_py.validate import MessageError
 from orbit_policy.checkpoint import CheckpointError
 from orbit_policy.controller import BACKENDS, load_controller
@@ -121,9 +125,14 @@ class PolicyNode(OrbitNode):
                                      f"shot-lag policies: when a shot starts, one of {SHOT_STARTS}")
         omega = self.param("shot_omega", 0.0, "shot-lag policies: reference angular speed "
                            "(rad/s, > 0 counter-clockwise); 0 = the orbit of the policy's scene")
+        odom_tolerance = self.param("odom_tolerance", 0.05, "odometry inputs: the largest gap "
+                                    "(s) between an image's stamp and its odometry's")
         if self.shot_start not in SHOT_STARTS:
             raise NodeStartError(f"shot_start must be one of {SHOT_STARTS}, "
                                  f"got {self.shot_start!r}")
+        if not 0 <= odom_tolerance < self.frame_period / 2:
+            raise NodeStartError(f"odom_tolerance must be in [0, frame_period / 2), got "
+                                 f"{odom_tolerance}")
         topics = self.input_topics()
         limits = self.scene_limits()
         self.accel_max = limits[0] if limits is not None else math.inf
@@ -132,6 +141,7 @@ class PolicyNode(OrbitNode):
         if "odom" in topics:
             lag_omega = omega or (self.scene_omega() if "shot_lag" in self.inputs else 0.0)
             self.shot = ShotLagJoin(lag_omega, wait_for_step="step_info" in topics)
+            self.odometry = NearestStamp(round(odom_tolerance * 1e9))
 
         self.cmd_pub = self.contract_publisher("cmd_vel", self.param(
             "cmd_vel_topic", self.resolve_topic_name(TOPICS["policy_cmd_vel"].name),
@@ -146,6 +156,10 @@ class PolicyNode(OrbitNode):
 
         self.last_ns = -1
         self.last_image_t: float | None = None
+        """When the image last acted on came in (perf_counter)."""
+        self.image_in_t: float | None = None
+        """When the latest new image came in, acted on or not."""
+        self.first_image_t: float | None = None
         self.last_zero_t = 0.0
         self.failsafe = False
         self.get_logger().info(f"policy {self.controller.cfg}, backend {backend}, "
@@ -225,18 +239,25 @@ class PolicyNode(OrbitNode):
             if not self.failsafe:
                 self.answer.resend(ns)
             return
+        self.image_in_t = t0
+        self.first_image_t = self.first_image_t or t0
         if self.shot is None:
             self.act(ns, obs, t0, {})
-        else:
-            self.join(ns, image=(obs, t0))
+            return
+        self.join(ns, image=(obs, t0))
+        odom = self.odometry.want(ns)
+        if odom is not None:
+            self.join(ns, heading=odom.yaw, odom=odom)
 
     def on_odom(self, msg: Odometry) -> None:
+        """Odometry: cached, and the images waiting for it joined."""
         try:
             odom, ns = codecs.decode_odom(msg), codecs.stamp_ns(msg)
         except MessageError as exc:
             self.reject("odom", exc)
             return
-        self.join(ns, heading=odom.yaw, odom=odom)
+        for image_ns, paired in self.odometry.add(ns, odom):
+            self.join(image_ns, heading=paired.yaw, odom=paired)
 
     def on_shot(self, msg: DiagnosticArray) -> None:
         """A shot command (latched): a new valid one starts a new shot."""
@@ -327,17 +348,19 @@ class PolicyNode(OrbitNode):
         t2 = time.perf_counter()
         self.answer.publish(ns, codecs.encode_twist(action))
         t3 = time.perf_counter()
+        unmatched = {} if self.shot is None else {"odom_unmatched": self.odometry.unmatched}
         self.stats_pub.publish(stats_message("orbit/policy", ns, {
             "infer_ms": 1e3 * (t2 - t1), "node_ms": 1e3 * (t3 - t0),
-            "bad_msgs": self.bad_msgs, **info}))
+            "bad_msgs": self.bad_msgs, **unmatched, **info}))
 
     def on_watchdog(self) -> None:
-        """Failsafe: zero velocity while the images are stale."""
-        if self.last_image_t is None:
+        """Failsafe: zero velocity while no image is acted on."""
+        since = self.last_image_t if self.last_image_t is not None else self.first_image_t
+        if since is None:
             return
         now = time.perf_counter()
-        age = now - self.last_image_t
-        if age <= self.failsafe_periods * self.frame_period:
+        window = self.failsafe_periods * self.frame_period
+        if now - since <= window:
             return
         if not self.failsafe or now - self.last_zero_t >= self.frame_period:
             self.cmd_pub.publish(Twist())
@@ -345,7 +368,12 @@ class PolicyNode(OrbitNode):
         self.failsafe = True
         if self.shot is not None:
             self.shot.new_stream()
-        self.get_logger().warn(f"no image for {age:.1f} s: commanding zero velocity",
+        if self.shot is not None and now - self.image_in_t <= window:
+            why = (f"images arrive but none is complete: no odometry within odom_tolerance of "
+                   f"their stamps ({self.odometry.unmatched} unmatched so far) or no step info")
+        else:
+            why = f"no image for {now - self.image_in_t:.1f} s"
+        self.get_logger().warn(f"{why}: commanding zero velocity",
                                throttle_duration_sec=WARN_THROTTLE_S)
 
     def on_shutdown(self) -> None:

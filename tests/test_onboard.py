@@ -55,7 +55,8 @@ def test_the_other_onboard_nodes_import_without_the_simulator(module: str) -> No
                                                    ("onnx", True)])
 def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backend: str,
                                               shot_lag: bool) -> None:
-    """A shot-lag policy also needs /odom, the drone's own heading."""
+    """A shot-lag policy also needs /odom, the drone's own heading, which a flight controller
+    stamps apart from the camera (here 17 ms before each image)."""
     ckpt = make_checkpoint(tmp_path / "p.safetensors",
                            inputs=("image", "shot_lag") if shot_lag else ("image",))
     model = ckpt
@@ -77,12 +78,12 @@ def test_onboard_policy_node_answers_an_image(tmp_path: Path, procs, ros, backen
         procs.output(node)
     rng = np.random.default_rng(0)
     for k in range(1, 6):  # sensor QoS is best effort: resend (new stamp) until answered
-        odom.publish(codecs.encode_odom(np.zeros(3), 0.1 * k, np.zeros(3), k * STEP_NS))
+        odom.publish(codecs.encode_odom(np.zeros(3), 0.1 * k, np.zeros(3),
+                                        k * STEP_NS - 17_000_000))
         pub.publish(codecs.encode_image(rng.integers(0, 256, (84, 84, 3), np.uint8), k * STEP_NS))
-        if ros.spin_until(lambda: bool(cmds), 3.0):
-            break
-    assert cmds and not all(v == 0.0 for v in (cmds[0].linear.x, cmds[0].linear.y)), \
-        procs.output(node)
+        if ros.spin_until(lambda: any(c.linear.x or c.linear.y for c in cmds), 3.0):
+            break  # (a command lost to discovery leaves the failsafe's zero first)
+    assert any(c.linear.x or c.linear.y for c in cmds), procs.output(node)
     node.send_signal(signal.SIGINT)
     assert ros.spin_until(lambda: node.poll() is not None, 15.0), procs.output(node)
     code, out = procs.wait(node, 5)

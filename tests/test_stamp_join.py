@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from orbit_msgs_py.stamp_join import StampJoin
+from orbit_msgs_py.stamp_join import NearestStamp, StampJoin
 
 T = 400_000_000
 
@@ -82,3 +82,53 @@ def test_any_part_restarts_by_default():
 def test_bad_arguments():
     with pytest.raises(ValueError):
         StampJoin(("a",), max_pending=0)
+
+
+MS = 1_000_000
+
+
+def test_nearest_stamp_pairs_equal_stamps_exactly_in_either_order() -> None:
+    near = NearestStamp(50 * MS)
+    assert near.want(400 * MS) is None  # the image first: it waits for its odometry
+    assert near.add(400 * MS, "odom400") == [(400 * MS, "odom400")]
+    assert near.add(800 * MS, "odom800") == []  # the odometry first: cached
+    assert near.want(800 * MS) == "odom800"
+    assert near.unmatched == 0
+
+
+def test_nearest_stamp_takes_the_latest_odometry_within_tolerance_at_once() -> None:
+    near = NearestStamp(50 * MS)
+    for t in range(0, 200, 20):  # 50 Hz odometry, stamped apart from the camera
+        near.add(t * MS, t)
+    assert near.want(193 * MS) == 180  # no later value yet: the latest, 13 ms old
+    assert near.want(171 * MS) == 180  # both sides known: the nearer
+    assert near.want(150 * MS) == 140  # a tie goes to the earlier one
+    assert near.want(5 * MS) == 0
+
+
+def test_nearest_stamp_waits_then_pairs_or_gives_up() -> None:
+    near = NearestStamp(50 * MS)
+    near.add(0, "a")
+    assert near.want(100 * MS) is None  # the latest is 100 ms old: wait for a later one
+    assert near.want(200 * MS) is None
+    assert near.add(130 * MS, "b") == [(100 * MS, "b")]  # 30 ms after the first stamp
+    assert near.add(300 * MS, "c") == []  # 200 ms: 70 ms from b, 100 ms from c
+    assert near.unmatched == 1
+    many = NearestStamp(10 * MS, max_waiting=2)
+    for t in (100, 200, 300):
+        assert many.want(t * MS) is None
+    assert many.unmatched == 1  # the oldest of three waiting stamps
+    assert many.add(300 * MS, "x") == [(300 * MS, "x")]
+    assert many.unmatched == 2  # 200 ms: 100 ms from x
+
+
+def test_nearest_stamp_starts_over_when_its_source_restarts() -> None:
+    near = NearestStamp(50 * MS, keep=4)
+    for t in (1000, 1400, 1800, 2200, 2600):
+        near.add(t * MS, t)
+    assert near.want(1000 * MS) is None  # older than the cache (keep 4): a restart, it waits
+    assert near.add(1000 * MS, "new") == [(1000 * MS, "new")]
+    assert near.add(0, "again") == []  # an older value: the odometry restarted
+    assert near.want(0) == "again"
+    with pytest.raises(ValueError, match="tolerance_ns >= 0"):
+        NearestStamp(-1)

@@ -125,3 +125,27 @@ def test_teacher_fallbacks_are_counted_per_episode(short_scene, tmp_path):
     counted = [int(r["teacher_fallbacks"]) for r in log]
     assert all(c >= int(r["steps"]) for c, r in zip(counted, log, strict=True))
     assert sum(counted) == trainer.teacher.mpc.stats["fallbacks"]  # each episode's own, not a sum
+
+
+def test_a_buffer_from_another_checkpoint_or_none_is_said_on_resume(short_scene, tmp_path,
+                                                                     caplog):
+    out = tmp_path / "run"
+    make(short_scene, out, episodes=2).train(progress=False)  # checkpoints after 1 and 2
+    newer = make(short_scene, tmp_path / "newer", episodes=3)
+    newer.train(progress=False)
+    (tmp_path / "newer" / "buffer.npz").replace(out / "buffer.npz")  # a kill between writes
+    with caplog.at_level("WARNING", logger="orbit_trainer.loop"):
+        resumed = make(short_scene, out, episodes=4)
+        assert resumed.prepare() and resumed.episode == 2
+    assert "holds 3 episodes, state.pt was saved with 2" in caplog.text
+    caplog.clear()
+    (out / "buffer.npz").unlink()
+    with caplog.at_level("WARNING", logger="orbit_trainer.loop"):
+        assert make(short_scene, out, episodes=4).prepare()
+    assert "no buffer.npz beside state.pt" in caplog.text
+
+
+def test_jitter_moves_the_training_boxes_never_the_evaluation_layout(short_scene, tmp_path):
+    trainer = Trainer(TrainConfig(scene=str(short_scene), episodes=1, out=str(tmp_path / "r"),
+                                  jitter=1.0), DDPGConfig(), PolicyConfig())
+    assert trainer.env.scene.jitter == 1.0 and trainer.eval_env.scene.jitter == 0.0

@@ -5,11 +5,12 @@
 Flies a policy deterministically on every episode of the dev-suite scenes with boxes (the
 episodes and seeds of ``orbit eval --suite``) and, at every step, renders the segmentation of
 the image the policy is given to count each box's pixels in it. For each collision it reports
-the box hit, how many steps before the contact the box was last in the image, and the box's
-bearing from the camera axis at contact; over every step that passes within 0.5 m of a box, the
-share of them whose box is in the image. A policy that sees only its camera (no LiDAR, no map)
-can avoid only what it has seen; the camera looks at the subject, so a box beside or behind the
-orbit circle is out of view as the drone passes it.
+the box hit (or the subject, or the ground), how many steps before the contact the box was
+last in the image, and the box's bearing from the camera axis at contact; over every step the
+policy acts on within 0.5 m of a box, the share of them whose box is in its image. A policy
+that sees only its camera (no LiDAR, no map) can avoid only what it has seen; the camera looks
+at the subject, so a box beside or behind the orbit circle is out of view as the drone passes
+it.
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ class Watched:
     clearance: list[np.ndarray] = field(default_factory=list)
     pixels: list[np.ndarray] = field(default_factory=list)
     bearing: list[np.ndarray] = field(default_factory=list)
+    other: list[dict[str, float]] = field(default_factory=list)
+    """Clearance to the solids that are not boxes: the subject and the ground (m)."""
 
     @property
     def inputs(self) -> tuple[str, ...]:
@@ -50,7 +53,7 @@ class Watched:
 
     def reset(self) -> None:
         self.inner.reset()
-        self.clearance, self.pixels, self.bearing = [], [], []
+        self.clearance, self.pixels, self.bearing, self.other = [], [], [], []
 
     def act(self, obs: Observation) -> np.ndarray:
         self.record()
@@ -61,6 +64,11 @@ class Watched:
         q = env.q
         gap = np.maximum(np.maximum(boxes.lo - q, q - boxes.hi), 0.0)
         self.clearance.append(np.linalg.norm(gap, axis=1) - env.scene.uav_radius)
+        radial = max(np.linalg.norm(q[:2] - boxes.target_xy) - boxes.target_radius, 0.0)
+        self.other.append({
+            "subject": math.hypot(radial, max(q[2] - boxes.target_height, 0.0))
+            - env.scene.uav_radius,
+            "ground": q[2] - env.scene.uav_radius})
         _, seg = env.world.render(q, env.yaw)
         self.pixels.append(np.array([(seg == b).sum() for b in env.world.box_ids]))
         centre = 0.5 * (boxes.lo + boxes.hi)
@@ -85,15 +93,21 @@ def main() -> None:
         watched = Watched(load_controller(args.checkpoint), env)
         for j, start in enumerate(scene.starts):
             m = run_episode(env, watched, tuple(start), seed=j).metrics
+            acted = len(watched.pixels)  # the steps the policy acted on
             watched.record()  # the pose of the last step, the contact's when it collided
             episodes += 1
             clearance, pixels = np.array(watched.clearance), np.array(watched.pixels)
-            near = clearance < NEAR_M
+            near = clearance[:acted] < NEAR_M
             near_total += int(near.sum())
-            near_seen += int((near & (pixels > 0)).sum())
+            near_seen += int((near & (pixels[:acted] > 0)).sum())
             if not m["collisions"]:
                 continue
             box = int(np.argmin(clearance[-1]))
+            hit = min(watched.other[-1], key=watched.other[-1].get)
+            if watched.other[-1][hit] < clearance[-1][box]:  # not a box
+                rows.append(f"| {scene.name} | {start[0]:g}, {start[1]:g} | {acted} | {hit} "
+                            "| – | – |")
+                continue
             seen = np.flatnonzero(pixels[:, box] > 0)
             last = len(pixels) - 1
             since = "never" if not len(seen) else f"{last - seen[-1]} steps"
