@@ -4,9 +4,11 @@
 and dtype, each element of the first axis drawn independently and its further leading axes
 (a recurrent window's time axis) sharing its draw: ``shift`` (DrQ's random shift: replicate-pad by
 :data:`PAD` px and crop back, as a per-image integer translation with clamped indices),
-``color`` (brightness, contrast and per-channel gain jitter) and ``noise`` (Gaussian pixel
-noise of a per-image σ). The agent applies it to the policy's and critic's minibatch images
-only: the function never sees anything else (rewards, segmentation, actions).
+``color`` (exposure, contrast, white-balance gains and a colour cast) and ``noise`` (Gaussian
+pixel noise of a per-image σ). The ranges span the camera variation of issue 17's conditions
+(exposure 0.6-1.4x, a cast of 20-30 levels, noise up to σ 25). The agent applies it to the
+policy's and critic's minibatch images only: the function never sees anything else (rewards,
+segmentation, actions).
 """
 
 from __future__ import annotations
@@ -23,13 +25,15 @@ AUGMENTATIONS = ("shift", "color", "noise")
 """Names :func:`augment` knows, applied in this order whatever the order given."""
 PAD = 4
 """DrQ's shift: at most this many pixels in each direction."""
-BRIGHTNESS = 0.2
-"""``color``: gain on all channels drawn from 1 +- this."""
+BRIGHTNESS = 0.5
+"""``color``: gain on all channels (exposure) drawn from 1 +- this."""
 CONTRAST = 0.2
 """``color``: contrast about the image mean drawn from 1 +- this."""
 CHANNEL_GAIN = 0.1
 """``color``: extra gain per channel drawn from 1 +- this (white balance)."""
-NOISE_MAX = 10.0
+CHANNEL_OFFSET = 32.0
+"""``color``: offset per channel drawn from +- this, in 8-bit levels (a colour cast)."""
+NOISE_MAX = 25.0
 """``noise``: per-image σ drawn from [0, this] 8-bit levels."""
 
 
@@ -70,7 +74,8 @@ def _color(x: Tensor, g: torch.Generator | None, group: int) -> Tensor:
     gain = _shared(_uniform((n, 1, 1, 1), 1 - BRIGHTNESS, 1 + BRIGHTNESS, g, dev), group)
     channel = _shared(_uniform((n, 1, 1, 3), 1 - CHANNEL_GAIN, 1 + CHANNEL_GAIN, g, dev),
                       group)
-    f = ((f - mean) * contrast + mean) * gain * channel
+    offset = _shared(_uniform((n, 1, 1, 3), -CHANNEL_OFFSET, CHANNEL_OFFSET, g, dev), group)
+    f = ((f - mean) * contrast + mean) * gain * channel + offset
     return f.round().clamp(0, 255).to(torch.uint8)
 
 
