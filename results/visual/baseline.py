@@ -58,10 +58,11 @@ def _mean(episodes: list[dict[str, Any]], key: str) -> float:
     return sum(e[key] for e in episodes) / len(episodes)
 
 
-def presets(paper: SceneConfig) -> dict[str, Any]:
-    """Part 1: every controller under every preset."""
+def presets(paper: SceneConfig, controllers: dict[str, tuple[str, str | None, str]] = CONTROLLERS,
+            ) -> dict[str, Any]:
+    """Part 1: every controller (label -> :data:`CONTROLLERS`' tuple) under every preset."""
     out: dict[str, Any] = {}
-    for label, (controller, checkpoint, tracker) in CONTROLLERS.items():
+    for label, (controller, checkpoint, tracker) in controllers.items():
         rows = {}
         for preset in PRESETS:
             scene = _with_tracker(paper.with_appearance(preset), tracker)
@@ -105,6 +106,21 @@ def trackers(paper: SceneConfig) -> dict[str, Any]:
     return out
 
 
+def preset_table(p: dict[str, Any]) -> list[str]:
+    """Part 1's rows: per preset each controller's ratio to its clean reward (collisions),
+    then the clean rewards."""
+    lines = ["| preset | " + " | ".join(p) + " |", "|---|" + "---|" * len(p)]
+    for preset in PRESETS:
+        cells = []
+        for label in p:
+            r = p[label][preset]
+            hit = f" ({r['collisions']} coll.)" if r["collisions"] else ""
+            cells.append(f"{r['ratio_to_clean']:.2f}x{hit}")
+        lines.append(f"| {preset} | " + " | ".join(cells) + " |")
+    return [*lines, "", "Clean rewards: " + ", ".join(
+        f"{label} {p[label]['clean']['mean_reward']:+.3f}" for label in p) + "."]
+
+
 def table(report: dict[str, Any]) -> str:
     """The Markdown page."""
     p = report["presets"]
@@ -118,16 +134,7 @@ def table(report: dict[str, Any]) -> str:
         "Mean reward per step (both starts) as a ratio to the controller's own clean reward, "
         "with the colour yaw tracker unless named; collisions in brackets when there are any.",
         "",
-        "| preset | " + " | ".join(p) + " |", "|---|" + "---|" * len(p)]
-    for preset in PRESETS:
-        cells = []
-        for label in p:
-            r = p[label][preset]
-            hit = f" ({r['collisions']} coll.)" if r["collisions"] else ""
-            cells.append(f"{r['ratio_to_clean']:.2f}x{hit}")
-        lines.append(f"| {preset} | " + " | ".join(cells) + " |")
-    lines += ["", "Clean rewards: " + ", ".join(
-        f"{label} {p[label]['clean']['mean_reward']:+.3f}" for label in p) + ".", "",
+        *preset_table(p), "",
         "## Camera-yaw trackers, MPC flying", "",
         "Visible share per start ([0, 0] / [0, 20]) with the colour tracker and the appearance "
         "tracker.", "",
