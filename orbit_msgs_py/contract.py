@@ -191,7 +191,7 @@ TOPICS: dict[str, TopicSpec] = {
         ("image", Image, SENSOR_PUB_QOS, SENSOR_QOS),
         ("camera_info", CameraInfo, SENSOR_PUB_QOS, SENSOR_QOS),
         ("scan", LaserScan, SENSOR_PUB_QOS, SENSOR_QOS),
-        ("odom", Odometry, RELIABLE_QOS),
+        ("odom", Odometry, RELIABLE_QOS, SENSOR_QOS),
         ("tf", TFMessage, TF_QOS),
         ("tf_static", TFMessage, TF_STATIC_QOS),
         ("target", PoseStamped, RELIABLE_QOS),
@@ -213,7 +213,9 @@ TOPICS: dict[str, TopicSpec] = {
 relative, so ``-r __ns:=/drone1`` moves a node's topics to ``/drone1/...``; ``/clock``,
 ``/tf``, ``/tf_static`` and ``/diagnostics`` are global, as ROS tools expect them. The
 sensor streams (image, camera info, scan) are offered reliable (:data:`SENSOR_PUB_QOS`) and
-consumed best effort (:data:`SENSOR_QOS`, :attr:`TopicSpec.subscription_qos`)."""
+consumed best effort (:data:`SENSOR_QOS`, :attr:`TopicSpec.subscription_qos`); so is the
+odometry, offered reliable (:data:`RELIABLE_QOS`) by the sim, so that its consumers also match
+MAVROS's best-effort (SensorDataQoS) ``local_position/odom``."""
 
 def spec_for_topic(name: str) -> TopicSpec | None:
     """The spec whose default name, relative or resolved in the root namespace, is

@@ -76,7 +76,7 @@ def test_contract_topics_types_and_qos():
         "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     }
     assert {s.name: s.type_name for s in TOPICS.values()} == expected
-    for name in ("/camera/image_raw", "camera/camera_info", "/scan"):  # REP-2003
+    for name in ("/camera/image_raw", "camera/camera_info", "/scan", "odom"):  # REP-2003
         spec = spec_for_topic(name)
         assert spec.qos.reliability == ReliabilityPolicy.RELIABLE
         assert spec.subscription_qos.reliability == ReliabilityPolicy.BEST_EFFORT
