@@ -14,7 +14,7 @@ switched to offboard). Time is passed in explicitly (seconds of a monotonic cloc
 Outputs (``BridgeConfig.output``):
 
 * ``twist``: the base_link command as a plain ``geometry_msgs/Twist`` (what ``/cmd_vel``
-  carries today), angular zero;
+  carries), angular z the yaw rate of ``yaw_source`` tracker (zero with ``odom``);
 * ``mavros``: MAVROS ``setpoint_velocity/cmd_vel`` (``TwistStamped``), whose linear part
   MAVROS reads as local ENU and converts to NED itself. The base_link command is rotated by
   the camera heading (the yaw of ``/odom``) into ENU; ``frame_id`` is :data:`MAVROS_FRAME`
@@ -60,12 +60,14 @@ MAVROS_FRAME = "map"
 ARDUPILOT_BODY_FRAME = "base_link"
 """frame_id that makes ArduPilot's ``/ap/cmd_vel`` a body-frame command."""
 OUTPUT_TOPICS = {
-    "twist": "/flight/cmd_vel",
-    "mavros": "/mavros/setpoint_velocity/cmd_vel",
+    "twist": "flight/cmd_vel",
+    "mavros": "mavros/setpoint_velocity/cmd_vel",
     "ardupilot": "/ap/cmd_vel",
 }
 """Default output topic per output; ``twist`` gets a name of its own so that the bridge's
-output never collides with its input ``/cmd_vel``."""
+output never collides with its input ``cmd_vel``. ``twist`` and ``mavros`` are relative,
+resolved in the node's namespace like the contract's names (a MAVROS of ``/drone1`` listens on
+``/drone1/mavros/...``); ArduPilot's DDS client names its topics itself, under ``/ap``."""
 FRAME_IDS = {"twist": "", "mavros": MAVROS_FRAME, "ardupilot": ARDUPILOT_BODY_FRAME}
 """frame_id of each output's setpoints (a Twist has none)."""
 

@@ -10,7 +10,8 @@ on (so also when the policy node or its images die); for ``mavros`` and ``ardupi
 from ``command_timeout`` after the last odometry on (a throttled warning says so). Parameter
 ``output`` picks the message and frame (see :mod:`orbit_policy.bridge`), ``output_topic``
 the topic ('' = the output's default, :data:`orbit_policy.bridge.OUTPUT_TOPICS`:
-``/flight/cmd_vel`` for ``twist``, so it never collides with its input). Parameter
+``flight/cmd_vel`` for ``twist``, so it never collides with its input; relative names resolve
+in the node's namespace). Parameter
 ``yaw_source`` says where the yaw rate (angular z) comes from: ``odom`` (default) the rate of
 the odometry heading, ``tracker`` the tracker node's ``tracker/cmd_yaw_rate`` (TwistStamped,
 its angular z), zero from ``command_timeout`` after the last one on (counted in

@@ -19,7 +19,8 @@ always published). ``/cmd_vel`` (Twist,
 base_link) is the action; a malformed one is logged and dropped; its angular part is ignored
 (the camera heading follows the image tracker). With ``cmd_input`` mavros (realtime mode
 only) the action comes from the bridge's MAVROS setpoints instead (``mavros_cmd_topic``,
-TwistStamped in local ENU, frame ``map``), rotated into base_link at the sim's own heading.
+default ``mavros/setpoint_velocity/cmd_vel`` in the node's namespace, TwistStamped in local
+ENU, frame ``map``), rotated into base_link at the sim's own heading.
 Parameter ``camera_yaw`` (:mod:`orbit_sim.camera_yaw`): ``tracker`` (default) turns the camera
 with the sim's own image tracker and ignores the setpoints' angular z; ``command`` (with
 ``cmd_input`` mavros) turns it at the setpoints' angular z instead (within the camera's
@@ -264,7 +265,7 @@ class SimNode(OrbitNode):
             raise NodeStartError("cmd_input mavros needs mode realtime: the bridge streams its "
                                  "held command at its own rate, so the first setpoint after a "
                                  "lockstep step would be the previous step's command")
-        topic = self.param("mavros_cmd_topic", OUTPUT_TOPICS["mavros"],
+        topic = self.param("mavros_cmd_topic", self.resolve_topic_name(OUTPUT_TOPICS["mavros"]),
                            "cmd_input mavros: the setpoint topic")
         return self.create_subscription(TwistStamped, topic, self.on_mavros_cmd,
                                         TOPICS["cmd_vel"].qos)

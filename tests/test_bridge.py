@@ -91,7 +91,7 @@ def test_twist_passes_the_command_on_without_yaw_rate() -> None:
     sp = b.setpoint(0.0)
     np.testing.assert_array_equal(sp.linear, CMD)
     assert sp.yaw_rate == 0.0 and sp.frame_id == ""
-    assert OUTPUT_TOPICS["twist"] != TOPICS["cmd_vel"].absolute  # never its own input
+    assert OUTPUT_TOPICS["twist"] != TOPICS["cmd_vel"].name  # never its own input
 
 
 @pytest.mark.parametrize("output", ["mavros", "ardupilot"])
@@ -377,6 +377,19 @@ def test_bridge_node_streams_the_held_command(procs, ros, output: str, msg_type:
     assert ros.spin_until(lambda: is_zero(getattr(out[-1][1], "twist", out[-1][1])), 5.0)
     code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
     assert code == 0, log
+
+
+@pytest.mark.parametrize("output", ["twist", "mavros"])
+def test_a_namespaced_bridge_streams_under_its_namespace(procs, ros, output: str) -> None:
+    node = procs.node("orbit_policy.bridge_node", "-r", "__ns:=/drone1", "-p",
+                      f"output:={output}")
+    msg_type = Twist if output == "twist" else TwistStamped
+    moved = record(ros, msg_type, f"/drone1/{OUTPUT_TOPICS[output]}", RELIABLE_QOS)
+    root = record(ros, msg_type, f"/{OUTPUT_TOPICS[output]}", RELIABLE_QOS)
+    assert ros.spin_until(lambda: len(moved) >= 3, START_TIMEOUT), procs.output(node)
+    code, log = procs.stop(node, signal.SIGINT, ros, 15.0)
+    assert code == 0, log
+    assert not root
 
 
 def test_bridge_node_holds_once_the_odometry_stops_while_commands_keep_coming(procs,
