@@ -179,6 +179,16 @@ def test_profiles_and_overrides() -> None:
         load_profile("nope")
 
 
+def test_the_containers_sim_waits_for_the_shield_in_the_other_container() -> None:
+    """docker/sim-teacher.yaml launches no flier (the shield runs in the onboard container), so
+    the barrier must not leave wait_for_command to the launcher, which would set it false."""
+    profile = load_profile(str(Path(__file__).parents[1] / "docker" / "sim-teacher.yaml"))
+    set_start_barrier(profile)
+    sim = profile.node("sim").params
+    assert (sim["wait_for_subscribers"], sim["wait_for_command"]) == (1, True)
+    assert not any(publishes_command(spec) for spec in profile.nodes)
+
+
 def test_orbit_cli_wires_launch_and_bench_graph() -> None:
     from orbit_cli.main import build_parser, cmd_launch
 
