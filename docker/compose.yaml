@@ -1,6 +1,7 @@
 # "Swap the trainer for inference" on one machine, one command, from the repository root:
 #
-#   ORBIT_CHECKPOINT=/runs/<run>/policy.safetensors docker compose -f docker/compose.yaml up
+#   ORBIT_CHECKPOINT=/runs/<run>/best.safetensors docker compose -f docker/compose.yaml up
+#   (a run writes best.safetensors and last.safetensors)
 #
 # export      (workstation image, one-shot) writes the ONNX artifact into the volume `models`
 #             (ORBIT_CHECKPOINT unset: the committed default policy; ../runs is mounted at /runs);
