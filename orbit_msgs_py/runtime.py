@@ -52,6 +52,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -132,7 +133,8 @@ class OrbitNode(Node):
         Float parameters accept integers (``-p stale_timeout:=1``); a ``None`` default makes an
         optional parameter of any type (None while unset), and so does an empty list default
         (rclpy cannot type an empty list; ``-p name:=[]`` gives None). A value that cannot be
-        coerced raises :class:`NodeStartError` naming the parameter. The parameter is read-only
+        coerced, or of another type than a bool, int or str default (which rclpy refuses),
+        raises :class:`NodeStartError` naming the parameter. The parameter is read-only
         (rclpy refuses a set with the reason "parameter is read-only") unless ``dynamic`` says
         how it applies: then a set at run time is coerced the same way, checked against
         ``dynamic.low`` and ``dynamic.check`` (refused with the reason otherwise) and, once
@@ -144,8 +146,11 @@ class OrbitNode(Node):
         untyped = default is None or (isinstance(default, (list, tuple)) and not default)
         descriptor = ParameterDescriptor(description=description, read_only=dynamic is None,
                                          dynamic_typing=numeric or untyped)
-        value = self.declare_parameter(name, list(default) if isinstance(default, tuple)
-                                       else default, descriptor).value
+        try:
+            value = self.declare_parameter(name, list(default) if isinstance(default, tuple)
+                                           else default, descriptor).value
+        except InvalidParameterTypeException as exc:  # rclpy types bool, int, str parameters
+            raise NodeStartError(f"parameter {name}: {clip_text(exc)}") from None
         try:
             value = coerce_param(value, default)
         except (TypeError, ValueError):
@@ -382,17 +387,13 @@ class StepAnswer:
 
 def coerce_param(value: Any, default: Any) -> Any:
     """A parameter value coerced to the type of ``default`` (see :meth:`OrbitNode.param`);
-    TypeError or ValueError when it cannot be."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise TypeError(f"{value!r} is not a bool")
-        return value
+    TypeError or ValueError when it cannot be. Only the dynamically typed parameters (float,
+    float list, untyped) need it: rclpy itself refuses a value of another type for the others
+    (bool, int, str and their lists), at declaration and at a set."""
     if isinstance(default, float):
         return float(value)
     if isinstance(default, (list, tuple)) and any(isinstance(v, float) for v in default):
         return [float(v) for v in value]
-    if isinstance(default, int) and not isinstance(value, int):
-        raise TypeError(f"{value!r} is not an integer")
     return value
 
 

@@ -305,6 +305,17 @@ def test_the_sim_refuses_a_frame_prefix_its_consumers_would_not_take(procs) -> N
     assert code == 2 and "parameter frame_prefix: 'drone1' must be '' or end in '/'" in out, out
 
 
+@pytest.mark.parametrize(("param", "value"), [("output", "3"), ("rate_hz", "fast"),
+                                            ("yaw_source", "true")])
+def test_a_wrongly_typed_parameter_is_one_line_and_exit_2(procs, param: str,
+                                                          value: str) -> None:
+    """A str given an int or a bool (rclpy's InvalidParameterTypeException) ends the node like
+    a float given a word: one line naming the parameter, exit code 2, no traceback."""
+    proc = procs.node("orbit_policy.bridge_node", "-p", f"{param}:={value}")
+    code, out = procs.wait(proc, START_TIMEOUT)
+    assert code == 2 and f"error: parameter {param}: " in out and "Traceback" not in out, out
+
+
 def test_every_nodes_stats_topic_is_relative_and_no_node_rewrites_reject() -> None:
     """Statistics topics resolve in the node's namespace (two namespaced shields used to
     collide on /shield/stats), and every node counts malformed messages with the base
