@@ -39,14 +39,15 @@ class PlayerNode(OrbitNode):
 
     def __init__(self) -> None:
         super().__init__("orbit_player")
-        path = self.param("path", "", "the .mcap file to play")
+        path = self.param("path", "", "the bag to play: a rosbag2 directory or a .mcap file")
         topics = self.param("topics", "", "comma-separated topics to play ('' = all)")
         self.rate = self.param("rate", 1.0, "pace factor (0 = as fast as possible)")
         self.clock = self.param("clock", False, "publish /clock from the log times")
         self.wait_timeout = self.param("wait_timeout", 5.0, "wait this long for subscribers (s)")
         self.settle = self.param("settle", 0.5, "then wait this long before playing (s)")
         if not path:
-            raise NodeStartError("parameter path: the .mcap file to play is required")
+            raise NodeStartError("parameter path: the bag to play (a rosbag2 directory or a "
+                                 ".mcap file) is required")
         if self.rate < 0:
             raise NodeStartError(f"parameter rate: {self.rate} must be >= 0")
         try:
