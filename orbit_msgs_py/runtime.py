@@ -464,9 +464,15 @@ class _StopFlag:
         return self.signum is not None
 
 
+def use_fastdds_profile() -> None:
+    """Point Fast DDS at :data:`FASTDDS_PROFILE` unless ``FASTRTPS_DEFAULT_PROFILES_FILE``
+    already names a profile file of the user's; call it before ``rclpy.init``."""
+    os.environ.setdefault(FASTDDS_PROFILE_ENV, str(FASTDDS_PROFILE))
+
+
 def run(factory: Callable[[], OrbitNode], args: list[str] | None = None) -> int:
     """Create the node, spin it until a signal or ``node.done``, shut down; the exit code."""
-    os.environ.setdefault(FASTDDS_PROFILE_ENV, str(FASTDDS_PROFILE))
+    use_fastdds_profile()
     rclpy.init(args=sys.argv if args is None else args,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = _StopFlag()

@@ -379,6 +379,29 @@ def test_orbit_shot_publishes_a_latched_command_and_exits(procs, ros, ros_domain
     assert code == 2 and "--speed required" in out, out
 
 
+def test_orbit_shot_commands_a_namespaced_graph(procs, ros, ros_domain: int) -> None:
+    got = record(ros, DiagnosticArray, "/drone1/orbit/shot", TOPICS["shot_command"].qos)
+    root = record(ros, DiagnosticArray, "/orbit/shot", TOPICS["shot_command"].qos)
+    proc = procs.start("-m", "orbit_cli.main", "shot", "--radius", "4", "--altitude", "3",
+                       "--speed", "1.0", "--namespace", "/drone1", "--domain-id",
+                       str(ros_domain))
+    assert ros.spin_until(lambda: proc.poll() is not None and bool(got), START_TIMEOUT), \
+        procs.output(proc)
+    code, out = procs.wait(proc, 5)
+    line = json.loads(out.strip().splitlines()[-1])
+    assert code == 0 and line["topic"] == "/drone1/orbit/shot" and line["acknowledged"], out
+    assert not root
+
+
+def test_orbit_shot_succeeds_only_when_its_command_was_acknowledged() -> None:
+    from orbit_cli.shot import outcome
+
+    assert outcome(1, True) == (0, None)
+    assert outcome(0, False)[0] == 1
+    code, why = outcome(2, False)
+    assert code == 1 and "did not acknowledge" in why
+
+
 def test_a_shot_lag_policy_node_finds_the_sims_lag_from_odom_and_the_shot_clock(
         tmp_path: Path, procs, ros, ros_domain: int) -> None:
     """The node's own estimate (heading of /odom, shots starting at step 0 of the step info)
