@@ -23,7 +23,10 @@
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- torch, safetensors, pybullet, casadi, gymnasium, mcap: pip (pyproject.toml extras) -->
+  <exec_depend>python3-opencv</exec_depend>
+  <!-- from pip, not rosdep (pyproject.toml pins them for Python 3.11; Jazzy has 3.12):
+       torch, safetensors, onnxruntime, pybullet, casadi, gymnasium, mcap, mcap-ros2-support,
+       zstandard, matplotlib, tqdm, tensorboard, onnx (docs/graph.md) -->
 
   <test_depend>python3-pytest</test_depend>
 

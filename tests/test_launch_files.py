@@ -93,4 +93,10 @@ def test_package_xml_is_format_3_ament_python_with_every_imported_interface() ->
         imported |= set(interface_import.findall(source.read_text()))
     assert "sensor_msgs" in imported and "std_srvs" in imported
     assert {"rclpy", "launch", "launch_ros"} | imported <= depends, imported - depends
+    rosdep = {"cv2": "python3-opencv", "numpy": "python3-numpy", "yaml": "python3-yaml"}
+    python_import = re.compile(rf"^\s*(?:import|from) ({'|'.join(rosdep)})\b", re.MULTILINE)
+    used = set()
+    for source in REPO_ROOT.glob("orbit_*/**/*.py"):
+        used |= set(python_import.findall(source.read_text()))
+    assert used == set(rosdep) and {rosdep[m] for m in used} <= depends, used
     assert (REPO_ROOT / "resource" / launch_files.PACKAGE).is_file()  # the ament index marker
