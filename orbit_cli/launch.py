@@ -34,7 +34,9 @@ launcher is itself a small rclpy observer: it prints a live status line from
 ``/orbit/step_info``, ``/orbit/reward`` and the nodes' stats topics, and forwards each node's
 output prefixed with its name. The run ends on Ctrl-C/SIGTERM, when the ``until`` node exits,
 or when any other node dies (its exit code and last lines are reported). Nodes are then
-stopped in reverse start order with SIGINT (SIGTERM, then SIGKILL, if they hang). The exit
+stopped in reverse start order with SIGINT (SIGTERM, then SIGKILL, if they hang: after
+``STOP_TIMEOUT_S``, the trainer, which checkpoints on shutdown, after its own
+``STOP_TIMEOUTS_S``). The exit
 code is 0 when the run ended normally and every node shut down cleanly, 1 otherwise and 2 for
 a bad profile or option.
 """
@@ -68,6 +70,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF")
 LOG_LINES = 30
 STOP_TIMEOUT_S = 5.0
+"""How long a node may take to shut down after SIGINT before it gets SIGTERM (a second signal,
+which ends it at once) unless :data:`STOP_TIMEOUTS_S` gives its module longer."""
 KILL_TIMEOUT_S = 2.0
 STATUS_PERIOD_S = 0.25
 STATUS_PERIOD_PLAIN_S = 5.0
@@ -91,6 +95,10 @@ TEACHER_MODULE = "orbit_mpc.node"
 TRAINER_MODULE = "orbit_trainer.node"
 SHIELD_MODULE = "orbit_policy.shield_node"
 """The teacher publishes /cmd_vel only with its parameter ``fly`` true."""
+STOP_TIMEOUTS_S = {TRAINER_MODULE: 300.0}
+"""Per-module shutdown time after SIGINT, where :data:`STOP_TIMEOUT_S` is too short: the
+trainer writes its checkpoint on shutdown, replay buffer included (``buffer.npz``, GBs for a
+long run)."""
 PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period"}
 """The step-period parameter of the nodes that do not load the scene."""
 
@@ -478,9 +486,11 @@ class Graph:
 
     def stop(self) -> dict[str, int]:
         """Stop the running nodes in reverse start order; every node's exit code."""
+        modules = {spec.name: spec.module for spec in self.profile.nodes}
         for name in reversed(list(self.procs)):
             proc = self.procs[name]
-            for sig, timeout in ((signal.SIGINT, STOP_TIMEOUT_S), (signal.SIGTERM, KILL_TIMEOUT_S),
+            grace = STOP_TIMEOUTS_S.get(modules[name], STOP_TIMEOUT_S)
+            for sig, timeout in ((signal.SIGINT, grace), (signal.SIGTERM, KILL_TIMEOUT_S),
                                  (signal.SIGKILL, KILL_TIMEOUT_S)):
                 if proc.poll() is not None:
                     break

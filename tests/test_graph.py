@@ -189,6 +189,49 @@ def test_the_containers_sim_waits_for_the_shield_in_the_other_container() -> Non
     assert not any(publishes_command(spec) for spec in profile.nodes)
 
 
+SLOW_STOP = """\
+import os, signal, time
+from pathlib import Path
+stop = []
+signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+signal.signal(signal.SIGTERM, lambda *_: os._exit(143))  # the nodes' second signal
+Path(os.environ["SLOW_STOP_DIR"], "ready").touch()
+while not stop:
+    time.sleep(0.01)
+time.sleep(1.0)  # a checkpoint being written
+Path(os.environ["SLOW_STOP_DIR"], "saved").touch()
+"""
+
+
+@pytest.mark.parametrize("own_timeout", [True, False])
+def test_the_launcher_gives_a_slow_shutdown_its_modules_stop_timeout(
+        tmp_path: Path, monkeypatch, own_timeout: bool) -> None:
+    """A node that needs 1 s after SIGINT (the trainer's shutdown checkpoint) finishes when its
+    module has a stop timeout of its own, and is cut off by SIGTERM after the default one."""
+    from orbit_cli import launch as launcher
+
+    (tmp_path / "slow_stop.py").write_text(SLOW_STOP)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    monkeypatch.setenv("SLOW_STOP_DIR", str(tmp_path))
+    monkeypatch.setattr(launcher, "STOP_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(launcher, "STOP_TIMEOUTS_S", {"slow_stop": 10.0} if own_timeout else {})
+    graph = launcher.Graph(launcher.Profile("t", "", "node", [NodeSpec("node", "slow_stop")]),
+                           domain_id=0)
+    graph.start()
+    deadline = time.monotonic() + 30.0
+    while not (tmp_path / "ready").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    codes = graph.stop()
+    assert codes == {"node": 0 if own_timeout else 143}
+    assert (tmp_path / "saved").exists() == own_timeout
+
+
+def test_the_trainer_has_a_longer_stop_timeout() -> None:
+    from orbit_cli.launch import STOP_TIMEOUT_S, STOP_TIMEOUTS_S, TRAINER_MODULE
+
+    assert STOP_TIMEOUTS_S[TRAINER_MODULE] > STOP_TIMEOUT_S
+
+
 def test_orbit_cli_wires_launch_and_bench_graph() -> None:
     from orbit_cli.main import build_parser, cmd_launch
 
