@@ -99,8 +99,10 @@ STOP_TIMEOUTS_S = {TRAINER_MODULE: 300.0}
 """Per-module shutdown time after SIGINT, where :data:`STOP_TIMEOUT_S` is too short: the
 trainer writes its checkpoint on shutdown, replay buffer included (``buffer.npz``, GBs for a
 long run)."""
-PERIOD_PARAMS = {"orbit_policy.node": "frame_period", "orbit_policy.shield_node": "period"}
-"""The step-period parameter of the nodes that do not load the scene."""
+PERIOD_PARAMS = {"orbit_policy.node": ("frame_period",),
+                 "orbit_policy.shield_node": ("period", "future_tolerance")}
+"""The step-period parameters of the nodes that do not load the scene (the shield's
+``future_tolerance`` is one sim step)."""
 
 
 
@@ -255,8 +257,8 @@ def set_step_period(profile: Profile) -> None:
 
     camera = tracker_parameters(scene_cfg.camera.tracker_config(dt))
     for spec in profile.nodes:
-        if spec.module in PERIOD_PARAMS:
-            spec.params.setdefault(PERIOD_PARAMS[spec.module], dt)
+        for name in PERIOD_PARAMS.get(spec.module, ()):
+            spec.params.setdefault(name, dt)
         if spec.module == TRACKER_MODULE:
             for name, value in camera.items():
                 spec.params.setdefault(name, value)

@@ -76,7 +76,8 @@ class ShieldConfig:
     waiting step more often (its ``lockstep_resend``)."""
     future_tolerance: float = STEP_S
     """How far (s) a scan's or odometry's stamp may be ahead of the node clock (clock skew;
-    one sim step: a step's ``/clock`` may arrive after its scan); one further ahead is
+    one sim step: a step's ``/clock`` may arrive after its scan; ``orbit launch`` gives the
+    shield node the sim scene's ``dt``); one further ahead is
     dropped as invalid (so is every stamped message before a sim's first ``/clock``, while
     the node clock reads 0)."""
     beams: int = 360

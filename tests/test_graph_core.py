@@ -95,4 +95,5 @@ def test_launch_gives_the_scene_step_to_the_nodes_without_a_scene(tmp_path):
     set_step_period(profile)
     assert profile.node("policy").params["frame_period"] == 0.25
     assert profile.node("shield").params["period"] == 0.3  # an explicit value stays
+    assert profile.node("shield").params["future_tolerance"] == 0.25  # one sim step
     assert "frame_period" not in profile.node("sim").params
