@@ -7,15 +7,16 @@ first and raise :class:`~orbit_msgs_py.validate.MessageError` on a malformed mes
 stamp with :func:`stamp_ns`.
 
 Zero copy: rclpy hands a deserialized ``uint8[]`` field as ``array.array('B')`` and a
-``float32[]`` field as ``array.array('f')``. :func:`decode_image`, :func:`decode_scan` and
-:func:`decode_float_array` wrap that buffer with ``np.frombuffer`` (no copy) and mark the view
+``float32[]`` field as ``array.array('f')``. :func:`decode_image` and :func:`decode_scan`
+wrap that buffer with ``np.frombuffer`` (no copy) and mark the view
 read-only; it stays valid as long as the message is alive (the view keeps a reference), and
 the message's array cannot be resized while the view exists. Call ``.copy()`` to keep or
 modify the data. Encoders build the ``array.array`` directly from the numpy bytes, which is
 rclpy's fast path (assigning ``bytes`` would check every element in Python).
 
 Serialized messages: :data:`CDR_READERS` reads the types that replay transitions are made of
-(Image, DiagnosticArray, Twist, TwistStamped) straight from their CDR bytes (XCDR1, the
+(Image, DiagnosticArray, Twist, TwistStamped, and Odometry for a policy with odometry
+inputs) straight from their CDR bytes (XCDR1, the
 encoding ROS 2 publishes and rosbag2 stores) into plain attribute objects with the fields of
 the rclpy message, which every ``decode_*`` function accepts; it is several times faster than
 ``rclpy.serialization.deserialize_message``. A short or malformed payload raises
@@ -39,7 +40,7 @@ from geometry_msgs.msg import Pose, PoseStamped, Quaternion, TransformStamped, T
 from nav_msgs.msg import Odometry, Path
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, LaserScan
-from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension
+from std_msgs.msg import ColorRGBA
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -85,14 +86,13 @@ from orbit_msgs_py.contract import (
     STEP_NS,
 )
 from orbit_msgs_py.frames import DISTORTION_MODEL, PinholeCamera, Transform
-from orbit_msgs_py.names import NS_PER_S, sec_to_ns
+from orbit_msgs_py.names import NS_PER_S, sec_to_ns  # noqa: F401 - sec_to_ns re-exported
 from orbit_msgs_py.validate import (
     INT32_MAX,
     MessageError,
     find_status,
     validate_clock,
     validate_diagnostic,
-    validate_float_array,
     validate_marker_array,
     validate_path,
     validate_pose_stamped,
@@ -117,16 +117,6 @@ def time_from_ns(ns: int) -> Time:
     if ns < 0 or ns // NS_PER_S > INT32_MAX:
         raise ValueError(f"stamp {ns} ns does not fit builtin_interfaces/Time")
     return Time(sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
-
-
-def time_from_sec(seconds: float) -> Time:
-    """builtin_interfaces/Time from float seconds, rounded to the nearest nanosecond."""
-    return time_from_ns(sec_to_ns(seconds))
-
-
-def time_to_sec(stamp: Any) -> float:
-    """Float seconds of a builtin_interfaces/Time."""
-    return ns_to_sec(time_to_ns(stamp))
 
 
 def encode_clock(ns: int) -> Clock:
@@ -559,23 +549,3 @@ def decode_shot_command(msg: Any) -> ShotCommand:
         return ShotCommand(shot=values["shot"], params=params, **numbers)
     except ValueError as exc:
         raise MessageError(f"shot command: {exc}") from None
-
-
-# --- generic float vector ---------------------------------------------------------------------
-
-
-def encode_float_array(values: np.ndarray, label: str = "") -> Float32MultiArray:
-    """std_msgs/Float32MultiArray of a 1-D vector with one labelled layout dimension."""
-    v = np.ascontiguousarray(values, dtype=np.float32)
-    if v.ndim != 1:
-        raise ValueError(f"expected a 1-D array, got shape {v.shape}")
-    msg = Float32MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=label, size=v.size, stride=v.size)]
-    msg.data = array.array("f", v.tobytes())
-    return msg
-
-
-def decode_float_array(msg: Any) -> np.ndarray:
-    """A read-only float32 view of ``msg.data`` (zero copy) after validation."""
-    validate_float_array(msg)
-    return readonly_view(msg.data, np.float32)

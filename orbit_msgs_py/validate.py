@@ -258,19 +258,6 @@ def validate_marker_array(msg: Any, frame_id: str | None = ODOM_FRAME,
         raise MessageError(f"{spheres} obstacle spheres, more than the {max_spheres} expected")
 
 
-def validate_float_array(msg: Any) -> None:
-    """A Float32MultiArray with finite data matching its layout."""
-    n = len(msg.data)
-    dims = list(msg.layout.dim)
-    if dims:
-        size = int(np.prod([d.size for d in dims]))
-        if msg.layout.data_offset + size != n:
-            raise MessageError(
-                f"layout describes {msg.layout.data_offset} + {size} values, data has {n}"
-            )
-    _finite_array("data", _as_buffer(msg.data, "f"), np.float32)
-
-
 def find_status(msg: Any, name: str) -> Any:
     """The DiagnosticStatus called ``name`` in a DiagnosticArray."""
     matches = [s for s in msg.status if s.name == name]

@@ -30,6 +30,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import HistoryPolicy, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray
 
 from orbit_msgs_py import codecs as c
 from orbit_msgs_py.bag import (
@@ -88,7 +89,8 @@ def step_messages(k: int, episode: int, steps_per_episode: int,
                 {"step": step, "episode": episode, "collision": False, "S_actual": 0.5}, ns
             ),
         ),
-        ("/debug/q_values", c.encode_float_array(RNG.normal(size=4), "q")),
+        ("/debug/q_values",  # a topic outside the contract
+         Float32MultiArray(data=array.array("f", RNG.normal(size=4).astype(np.float32)))),
     ]
 
 
@@ -189,7 +191,7 @@ def test_codecs_decode_mcap_ros2_messages_like_rclpy_ones(good_bag):
         TOPICS["reference_path"].absolute: lambda m: c.decode_reference_path(m).positions,
         TOPICS["reward"].absolute: c.decode_reward,
         TOPICS["step_info"].absolute: c.decode_step_info,
-        "/debug/q_values": c.decode_float_array,
+        "/debug/q_values": lambda m: np.asarray(m.data, dtype=np.float32),
     }
     with BagReader(path) as bag:
         dynamic = list(bag.messages(log_time_order=False))

@@ -14,7 +14,6 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, LaserScan
-from std_msgs.msg import Float32MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
 from orbit_msgs_py import codecs as c
@@ -127,19 +126,19 @@ def test_step_stamps():
 
 def test_stamp_int_ns_roundtrip_for_a_million_steps():
     for k in range(1_000_001):
-        assert c.time_to_ns(c.time_from_sec(k * 0.4)) == k * STEP_NS
+        assert c.time_to_ns(c.time_from_ns(c.sec_to_ns(k * 0.4))) == k * STEP_NS
     for k in range(0, 1_000_001, 997):
         t = c.time_from_ns(step_stamp_ns(k))
         assert c.time_to_ns(roundtrip(Clock(clock=t)).clock) == k * STEP_NS
-        assert c.sec_to_ns(c.time_to_sec(t)) == k * STEP_NS
-    t = c.time_from_sec(1_000_000 * 0.4)
+        assert c.sec_to_ns(c.ns_to_sec(c.time_to_ns(t))) == k * STEP_NS
+    t = c.time_from_ns(c.sec_to_ns(1_000_000 * 0.4))
     assert (t.sec, t.nanosec) == (400_000, 0)
 
 
 def test_time_helpers_edges():
     t = c.time_from_ns(1_999_999_999)
     assert (t.sec, t.nanosec) == (1, 999_999_999)
-    assert c.time_to_sec(t) == pytest.approx(1.999999999)
+    assert c.ns_to_sec(c.time_to_ns(t)) == pytest.approx(1.999999999)
     assert c.sec_to_ns(0.5e-9) == 1  # half a nanosecond rounds up
     assert c.ns_to_sec(1_500_000_000) == 1.5
     for bad in (-1.0, math.nan, math.inf):
@@ -441,21 +440,6 @@ def test_step_info_roundtrip():
     bad = c.encode_step_info({"step": 1, "episode": 0}, NS)
     bad.status[0].values[0] = KeyValue(key="step", value="1.5")
     rejects(c.decode_step_info, bad, "not an integer")
-
-
-def test_float_array_roundtrip_and_validation():
-    v = RNG.normal(size=6).astype(np.float32)
-    msg = roundtrip(c.encode_float_array(v, "terms"))
-    out = c.decode_float_array(msg)
-    np.testing.assert_array_equal(out, v)
-    assert np.shares_memory(out, np.frombuffer(msg.data, dtype=np.float32))
-    assert msg.layout.dim[0].label == "terms" and msg.layout.dim[0].size == 6
-    bad = Float32MultiArray()
-    bad.data = [1.0, math.nan]
-    rejects(c.decode_float_array, bad, r"data\[1\] is not finite")
-    bad = roundtrip(msg)
-    bad.layout.dim[0].size = 5
-    rejects(c.decode_float_array, bad, "layout")
 
 
 def test_default_constructed_messages_are_rejected_with_a_reason():
