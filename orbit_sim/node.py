@@ -8,12 +8,12 @@ Step k of an episode is published as ``/clock``, ground truth (target; obstacles
 latched), ``orbit/reference`` and its horizon, ``odom``, ``/tf`` (odom -> base_link),
 ``scan``, ``orbit/reward`` (transitions only, so from step 1 on), ``orbit/step_info``,
 ``camera/camera_info`` and, last, the image; ``/tf_static`` (the camera and LiDAR mounts,
-latched) once at start. Every frame id carries the read-only parameter ``frame_prefix``
-(robot_state_publisher's convention; default '' in the root namespace, else the namespace
-without its leading slash plus '/': ``drone1/base_link`` under ``/drone1``), so the drones of
-several namespaced graphs stay apart in the one ``/tf`` tree. Every per-step message is
-stamped ``t_k = offset + k * T`` (integer ns). The episode offset continues from the last
-stamp, so stamps never repeat within a run.
+latched) once, from a one-shot timer at the first spin. Every frame id carries the read-only
+parameter ``frame_prefix`` (robot_state_publisher's convention; default '' in the root
+namespace, else the namespace without its leading slash plus '/': ``drone1/base_link`` under
+``/drone1``), so the drones of several namespaced graphs stay apart in the one ``/tf`` tree.
+Every per-step message is stamped ``t_k = offset + k * T`` (integer ns). The episode offset
+continues from the last stamp, so stamps never repeat within a run.
 A topic without subscribers is not even encoded (lazy publishing; the latched obstacles are
 always published). ``/cmd_vel`` (Twist,
 base_link) is the action; a malformed one is logged and dropped; its angular part is ignored
@@ -119,6 +119,8 @@ CMD_INPUTS = ("twist", "mavros")
 STATS_TOPIC = "orbit/sim_stats"
 STATS_PERIOD_S = 0.5
 WATCH_PERIOD_S = 0.02
+TF_STATIC_DELAY_S = 0.01
+"""The one-shot timer that publishes ``/tf_static`` (``__init__`` only creates entities)."""
 WARN_THROTTLE_S = 2.0
 TIMING_WINDOW = 100_000
 
@@ -221,8 +223,7 @@ class SimNode(OrbitNode):
         cam = self.env.scene.camera
         self.camera = PinholeCamera(cam.size, cam.size, cam.fov_deg)
         self.tf_static_pub = self.contract_publisher("tf_static")
-        self.tf_static_pub.publish(codecs.encode_transforms(
-            [t.prefixed(self.frame_prefix) for t in static_transforms(cam.pitch_deg)], 0))
+        self.tf_static_timer = self.steady_timer(TF_STATIC_DELAY_S, self.on_tf_static)
         self.stats_pub = self.stats_publisher(STATS_TOPIC)
         self.cmd_sub = self.command_subscription()
         self.contract_subscription("shot_command", self.on_shot)
@@ -330,6 +331,13 @@ class SimNode(OrbitNode):
         self.timing.append((awaited_ns, wait_ms))
         self.window_waits.append(wait_ms)
         self.take(advance, t0)
+
+    def on_tf_static(self) -> None:
+        """Publish the camera and LiDAR mounts on ``/tf_static`` (latched), once."""
+        self.tf_static_timer.cancel()
+        mounts = static_transforms(self.env.scene.camera.pitch_deg)
+        self.tf_static_pub.publish(codecs.encode_transforms(
+            [t.prefixed(self.frame_prefix) for t in mounts], 0))
 
     def on_tick(self) -> None:
         """Realtime: step with the held command, or hover when it is stale."""
