@@ -179,6 +179,59 @@ def test_profiles_and_overrides() -> None:
         load_profile("nope")
 
 
+def test_the_containers_sim_waits_for_the_shield_in_the_other_container() -> None:
+    """docker/sim-teacher.yaml launches no flier (the shield runs in the onboard container), so
+    the barrier must not leave wait_for_command to the launcher, which would set it false."""
+    profile = load_profile(str(Path(__file__).parents[1] / "docker" / "sim-teacher.yaml"))
+    set_start_barrier(profile)
+    sim = profile.node("sim").params
+    assert (sim["wait_for_subscribers"], sim["wait_for_command"]) == (1, True)
+    assert not any(publishes_command(spec) for spec in profile.nodes)
+
+
+SLOW_STOP = """\
+import os, signal, time
+from pathlib import Path
+stop = []
+signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+signal.signal(signal.SIGTERM, lambda *_: os._exit(143))  # the nodes' second signal
+Path(os.environ["SLOW_STOP_DIR"], "ready").touch()
+while not stop:
+    time.sleep(0.01)
+time.sleep(1.0)  # a checkpoint being written
+Path(os.environ["SLOW_STOP_DIR"], "saved").touch()
+"""
+
+
+@pytest.mark.parametrize("own_timeout", [True, False])
+def test_the_launcher_gives_a_slow_shutdown_its_modules_stop_timeout(
+        tmp_path: Path, monkeypatch, own_timeout: bool) -> None:
+    """A node that needs 1 s after SIGINT (the trainer's shutdown checkpoint) finishes when its
+    module has a stop timeout of its own, and is cut off by SIGTERM after the default one."""
+    from orbit_cli import launch as launcher
+
+    (tmp_path / "slow_stop.py").write_text(SLOW_STOP)
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    monkeypatch.setenv("SLOW_STOP_DIR", str(tmp_path))
+    monkeypatch.setattr(launcher, "STOP_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(launcher, "STOP_TIMEOUTS_S", {"slow_stop": 10.0} if own_timeout else {})
+    graph = launcher.Graph(launcher.Profile("t", "", "node", [NodeSpec("node", "slow_stop")]),
+                           domain_id=0)
+    graph.start()
+    deadline = time.monotonic() + 30.0
+    while not (tmp_path / "ready").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    codes = graph.stop()
+    assert codes == {"node": 0 if own_timeout else 143}
+    assert (tmp_path / "saved").exists() == own_timeout
+
+
+def test_the_trainer_has_a_longer_stop_timeout() -> None:
+    from orbit_cli.launch import STOP_TIMEOUT_S, STOP_TIMEOUTS_S, TRAINER_MODULE
+
+    assert STOP_TIMEOUTS_S[TRAINER_MODULE] > STOP_TIMEOUT_S
+
+
 def test_orbit_cli_wires_launch_and_bench_graph() -> None:
     from orbit_cli.main import build_parser, cmd_launch
 
@@ -367,6 +420,29 @@ def test_orbit_shot_publishes_a_latched_command_and_exits(procs, ros, ros_domain
     bad = procs.start("-m", "orbit_cli.main", "shot", "--radius", "5", "--altitude", "3")
     code, out = procs.wait(bad, START_TIMEOUT)
     assert code == 2 and "--speed required" in out, out
+
+
+def test_orbit_shot_commands_a_namespaced_graph(procs, ros, ros_domain: int) -> None:
+    got = record(ros, DiagnosticArray, "/drone1/orbit/shot", TOPICS["shot_command"].qos)
+    root = record(ros, DiagnosticArray, "/orbit/shot", TOPICS["shot_command"].qos)
+    proc = procs.start("-m", "orbit_cli.main", "shot", "--radius", "4", "--altitude", "3",
+                       "--speed", "1.0", "--namespace", "/drone1", "--domain-id",
+                       str(ros_domain))
+    assert ros.spin_until(lambda: proc.poll() is not None and bool(got), START_TIMEOUT), \
+        procs.output(proc)
+    code, out = procs.wait(proc, 5)
+    line = json.loads(out.strip().splitlines()[-1])
+    assert code == 0 and line["topic"] == "/drone1/orbit/shot" and line["acknowledged"], out
+    assert not root
+
+
+def test_orbit_shot_succeeds_only_when_its_command_was_acknowledged() -> None:
+    from orbit_cli.shot import outcome
+
+    assert outcome(1, True) == (0, None)
+    assert outcome(0, False)[0] == 1
+    code, why = outcome(2, False)
+    assert code == 1 and "did not acknowledge" in why
 
 
 def test_a_shot_lag_policy_node_finds_the_sims_lag_from_odom_and_the_shot_clock(
