@@ -154,7 +154,8 @@ class NearestStamp:
         i = bisect.bisect_left(self._stamps, ns)
         if i < len(self._stamps) or (i and ns - self._stamps[i - 1] <= self.tolerance_ns):
             return self._nearest(ns, i)
-        self._waiting.append(ns)
+        if ns not in self._waiting:  # a stamp asked again (a re-published image) waits once
+            self._waiting.append(ns)
         if len(self._waiting) > self.max_waiting:
             self._waiting.pop(0)
             self.unmatched += 1

@@ -110,6 +110,7 @@ def test_nearest_stamp_waits_then_pairs_or_gives_up() -> None:
     near = NearestStamp(50 * MS)
     near.add(0, "a")
     assert near.want(100 * MS) is None  # the latest is 100 ms old: wait for a later one
+    assert near.want(100 * MS) is None  # asked again (a re-published image): still one wait
     assert near.want(200 * MS) is None
     assert near.add(130 * MS, "b") == [(100 * MS, "b")]  # 30 ms after the first stamp
     assert near.add(300 * MS, "c") == []  # 200 ms: 70 ms from b, 100 ms from c
