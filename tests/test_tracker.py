@@ -293,7 +293,11 @@ def test_fly_onboard_turns_the_sims_camera_by_the_tracker_node(tmp_path: Path, p
     assert run["steps"] == 40 and run["bad_cmds"] == 0, out
     episode = run["episodes"][0]
     assert episode["collisions"] == 0 and episode["visible_share"] >= 0.8, episode
+    # The tracker process matches this test's subscription on its own discovery, so its first
+    # commands can go unseen here: compare the setpoints stamped two steps after the first seen.
     commanded = {m.twist.angular.z for _, m in rates}
-    turned = [m.twist.angular.z for _, m in setpoints if m.twist.angular.z]
+    first_seen = min(codecs.stamp_ns(m) for _, m in rates)
+    turned = [m.twist.angular.z for _, m in setpoints
+              if m.twist.angular.z and codecs.stamp_ns(m) >= first_seen + 2 * STEP_NS]
     assert len(commanded) > 5 and turned and set(turned) <= commanded
     assert all(m.header.frame_id == MAVROS_FRAME for _, m in setpoints)
