@@ -489,7 +489,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--scenes", choices=["fixed", "random"],
                    help="random: a generated scene per episode (evaluation stays on --scene)")
     t.add_argument("--random-appearance", action="store_true", default=None,
-                   help="with --scenes random: a random look per scene too (docs/visual.md)")
+                   help="a random look per episode: of each generated scene, or of the "
+                        "fixed --scene (docs/visual.md)")
     add_shot_arguments(t)
     t.add_argument("--shot", help="shot type of the training episodes (orbit_sim.shots), or "
                                   "mix: each episode draws one, with its example command "
@@ -506,7 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="distil only where Q prefers a_MPC")
     t.add_argument("--augment", type=_names,
                    help="augment the actor's and critic's minibatch images: comma-separated "
-                        "shift,color,noise (DrQ)")
+                        "shift,blur,color,noise (DrQ)")
     t.add_argument("--normalise-q", action="store_true", default=None,
                    help="divide the -Q term of eq. 7 by mean |Q| (TD3+BC)")
     t.add_argument("--recurrent", choices=["none", "gru", "lstm"])

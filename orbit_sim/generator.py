@@ -408,16 +408,24 @@ def generate_scene(seed: int, cfg: GeneratorConfig | None = None) -> SceneConfig
                 boxes.append(box)
                 break
     scene = dataclasses.replace(scene, boxes=tuple(boxes))
-    share_draw = np.random.default_rng([seed, APPEARANCE_STREAM, 1]).random()
-    if cfg.appearance and share_draw < cfg.appearance_share:
-        look = random_appearance(np.random.default_rng([seed, APPEARANCE_STREAM]))
-        scene = dataclasses.replace(
-            scene, appearance=look,
-            camera=dataclasses.replace(scene.camera, tracker="appearance"))
-        if scene.calibration_key() != base.calibration_key():  # another subject body
-            scene = calibrated(dataclasses.replace(scene, calibration=None))
+    if cfg.appearance:
+        scene = with_look(scene, seed, cfg.appearance_share)
     validate(scene)
     return scene
+
+
+def with_look(scene: SceneConfig, seed: int, share: float = 1.0) -> SceneConfig:
+    """``scene`` in a random look (:func:`orbit_sim.appearance.random_appearance` on the
+    appearance stream of ``seed``) flown with the appearance tracker, for ``share`` of the
+    seeds (decided on a stream of its own); for the others ``scene`` itself."""
+    if np.random.default_rng([seed, APPEARANCE_STREAM, 1]).random() >= share:
+        return scene
+    look = random_appearance(np.random.default_rng([seed, APPEARANCE_STREAM]))
+    out = dataclasses.replace(scene, appearance=look,
+                              camera=dataclasses.replace(scene.camera, tracker="appearance"))
+    if out.calibration_key() != scene.calibration_key():  # another subject body
+        out = calibrated(dataclasses.replace(out, calibration=None))
+    return out
 
 
 class SceneSampler:
@@ -429,3 +437,16 @@ class SceneSampler:
     def __call__(self, rng: np.random.Generator) -> SceneConfig:
         """A scene drawn with a seed taken from ``rng`` (the env's ``np_random``)."""
         return generate_scene(int(rng.integers(2**31)), self.cfg)
+
+
+class LookSampler:
+    """``OrbitEnv(scene_sampler=...)``: one fixed scene, in a random look (:func:`with_look`)
+    for ``share`` of the resets, seeded by the env: appearance randomisation without
+    generated geometry (``orbit train --scene S --random-appearance``)."""
+
+    def __init__(self, scene: SceneConfig, share: float = 1.0) -> None:
+        self.scene, self.share = scene, share
+
+    def __call__(self, rng: np.random.Generator) -> SceneConfig:
+        """``scene`` in the look of a seed taken from ``rng`` (the env's ``np_random``)."""
+        return with_look(self.scene, int(rng.integers(2**31)), self.share)

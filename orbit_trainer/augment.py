@@ -4,9 +4,10 @@
 and dtype, each element of the first axis drawn independently and its further leading axes
 (a recurrent window's time axis) sharing its draw: ``shift`` (DrQ's random shift: replicate-pad by
 :data:`PAD` px and crop back, as a per-image integer translation with clamped indices),
-``color`` (exposure, contrast, white-balance gains and a colour cast) and ``noise`` (Gaussian
-pixel noise of a per-image σ). The ranges span the camera variation of issue 17's conditions
-(exposure 0.6-1.4x, a cast of 20-30 levels, noise up to σ 25). The agent applies it to the
+``blur`` (a 5x5 Gaussian of a per-image σ, the lens out of focus or in motion), ``color``
+(exposure, contrast, white-balance gains and a colour cast) and ``noise`` (Gaussian pixel noise
+of a per-image σ). The ranges span the camera variation of issue 17's conditions (exposure
+0.6-1.4x, a cast of 20-30 levels, a 5x5 blur, noise up to σ 25). The agent applies it to the
 policy's and critic's minibatch images only: the function never sees anything else (rewards,
 segmentation, actions).
 """
@@ -17,12 +18,14 @@ from collections.abc import Mapping
 from typing import Any, NamedTuple, TypeVar
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 _Batch = TypeVar("_Batch", bound=NamedTuple)
 
-AUGMENTATIONS = ("shift", "color", "noise")
-"""Names :func:`augment` knows, applied in this order whatever the order given."""
+AUGMENTATIONS = ("shift", "blur", "color", "noise")
+"""Names :func:`augment` knows, applied in this order whatever the order given (a name left
+out draws nothing, so adding one leaves the others' draws as they were)."""
 PAD = 4
 """DrQ's shift: at most this many pixels in each direction."""
 BRIGHTNESS = 0.5
@@ -33,6 +36,10 @@ CHANNEL_GAIN = 0.1
 """``color``: extra gain per channel drawn from 1 +- this (white balance)."""
 CHANNEL_OFFSET = 32.0
 """``color``: offset per channel drawn from +- this, in 8-bit levels (a colour cast)."""
+BLUR_KERNEL = 5
+"""``blur``: the Gaussian kernel's size (px), as the ``blur5`` preset's."""
+BLUR_SIGMA_MAX = 1.5
+"""``blur``: per-image σ drawn from [0, this] px (OpenCV's σ for a 5x5 kernel is 1.1)."""
 NOISE_MAX = 25.0
 """``noise``: per-image σ drawn from [0, this] 8-bit levels."""
 
@@ -86,7 +93,26 @@ def _noise(x: Tensor, g: torch.Generator | None, group: int) -> Tensor:
     return (x.float() + n).round().clamp(0, 255).to(torch.uint8)
 
 
-_FUNCS = {"shift": _shift, "color": _color, "noise": _noise}
+def gaussian_blur(x: Tensor, sigma: Tensor) -> Tensor:
+    """uint8 (B, H, W, 3) images each blurred by a :data:`BLUR_KERNEL`-square Gaussian of its
+    σ (``sigma`` (B, 1) px), borders reflected: ``cv2.GaussianBlur(x[i], (5, 5), σ_i)``."""
+    b, h, w, _ = x.shape
+    r = torch.arange(BLUR_KERNEL, device=x.device) - BLUR_KERNEL // 2
+    k = torch.exp(-0.5 * (r[None] / sigma.clamp_min(1e-3)) ** 2)  # (B, K); σ -> 0: a delta
+    k = (k / k.sum(dim=1, keepdim=True)).repeat_interleave(3, dim=0)  # per (image, channel)
+    f = x.float().permute(0, 3, 1, 2).reshape(1, b * 3, h, w)
+    f = F.pad(f, (BLUR_KERNEL // 2,) * 4, mode="reflect")  # OpenCV's BORDER_REFLECT_101
+    f = F.conv2d(f, k[:, None, None, :], groups=b * 3)  # separable: rows, then columns
+    f = F.conv2d(f, k[:, None, :, None], groups=b * 3)
+    return f.reshape(b, 3, h, w).permute(0, 2, 3, 1).round().clamp(0, 255).to(torch.uint8)
+
+
+def _blur(x: Tensor, g: torch.Generator | None, group: int) -> Tensor:
+    sigma = _uniform((x.shape[0] // group, 1), 0.0, BLUR_SIGMA_MAX, g, x.device)
+    return gaussian_blur(x, _shared(sigma, group))
+
+
+_FUNCS = {"shift": _shift, "blur": _blur, "color": _color, "noise": _noise}
 
 
 def augment(images: Tensor, names: tuple[str, ...], generator: torch.Generator | None = None,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -218,7 +218,9 @@ class TrainConfig:
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
     """With ``scenes='random'``: the scene distribution (boxes, starts, shots, and with
     ``appearance`` the look); a ``--config`` file sets any field (``train: {generator:
-    {start_clearance: 0.5}}``), ``--random-appearance`` sets ``appearance``."""
+    {start_clearance: 0.5}}``), ``--random-appearance`` sets ``appearance``. With
+    ``scenes='fixed'`` only the look's fields (``appearance``, ``appearance_share``) apply:
+    ``scene`` in a random look each episode (:class:`orbit_sim.generator.LookSampler`)."""
     radius: float | None = None
     """Override of the scene's signed orbit radius (m, PX4: > 0 clockwise)."""
     altitude: float | None = None
@@ -245,8 +247,12 @@ class TrainConfig:
                              "overrides (radius, altitude, speed, direction)")
         if isinstance(self.generator, dict):  # from JSON / YAML
             object.__setattr__(self, "generator", _from_dict(GeneratorConfig, self.generator))
-        if self.scenes != "random" and self.generator != GeneratorConfig():
-            raise ValueError("generator settings shape the generated scenes: they need "
+        default = GeneratorConfig()
+        geometry = replace(self.generator, appearance=default.appearance,
+                           appearance_share=default.appearance_share)
+        if self.scenes != "random" and geometry != default:
+            raise ValueError("generator settings other than the look (appearance, "
+                             "appearance_share) shape the generated scenes: they need "
                              "scenes='random'")
         if not self.teacher_margin >= 0:
             raise ValueError(f"teacher_margin must be >= 0 m, got {self.teacher_margin}")

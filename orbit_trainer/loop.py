@@ -48,7 +48,7 @@ from orbit_policy.config import PolicyConfig
 from orbit_policy.observation import Observation
 from orbit_policy.shot import ShotDeclaration
 from orbit_sim.env import OrbitEnv
-from orbit_sim.generator import SceneSampler
+from orbit_sim.generator import LookSampler, SceneSampler
 from orbit_sim.rewards import TERMS
 from orbit_sim.rollout import run_episode
 from orbit_sim.scene import SceneConfig, load_scene
@@ -235,7 +235,8 @@ def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_s
 
 def collection_env(cfg: TrainConfig, scene: SceneConfig, shots: ShotDeclaration | None = None,
                    ) -> tuple[OrbitEnv, MPCTeacher]:
-    """The training env of a run (``scene`` fixed, or a generated scene per episode, flying
+    """The training env of a run (``scene`` fixed, in a random look per episode with
+    ``cfg.generator.appearance``, or a generated scene per episode, flying
     its own Orbit or, with ``cfg.shot``, that type or one drawn from the mix, with a command
     drawn for the scene; its ``shot_type`` over ``shots``, None: every registered type) and
     its MPC teacher."""
@@ -247,7 +248,9 @@ def collection_env(cfg: TrainConfig, scene: SceneConfig, shots: ShotDeclaration 
             sampler = ShotMix(scene, sampler, () if cfg.shot == "mix" else (cfg.shot,))
         return (OrbitEnv(scene, scene_sampler=sampler, shots=shots),
                 MPCTeacher.for_scene(scene, n_spheres=gen.max_boxes + 1, **margin))
-    sampler = ShotMix(scene) if cfg.shot == "mix" else None
+    looks = LookSampler(scene, cfg.generator.appearance_share) if cfg.generator.appearance \
+        else None
+    sampler = ShotMix(scene, looks) if cfg.shot == "mix" else looks
     return (OrbitEnv(scene, scene_sampler=sampler, shots=shots),
             MPCTeacher.for_scene(scene, **margin))
 

@@ -85,7 +85,9 @@ def test_shot_arguments_of_eval_and_train():
     with pytest.raises(ValueError, match="draws each episode's shot"):
         TrainConfig(scenes="random", radius=5.0)
     with pytest.raises(ValueError, match="need scenes='random'"):
-        TrainConfig(generator=GeneratorConfig(appearance=True))
+        TrainConfig(generator=GeneratorConfig(max_boxes=3))
+    looks = TrainConfig(generator=GeneratorConfig(appearance=True, appearance_share=0.5))
+    assert looks.scenes == "fixed" and looks.generator.appearance_share == 0.5
 
 
 def test_the_scene_distribution_is_part_of_the_run_config():
@@ -265,6 +267,32 @@ def test_random_appearance_flies_each_look_with_the_appearance_tracker():
             assert isinstance(env.tracker, AppearanceTracker)
             looks.add(env.scene.appearance)
         assert len(looks) == 2 and None not in looks
+    finally:
+        env.close()
+
+
+def test_a_fixed_scene_in_random_looks_keeps_its_geometry():
+    """``orbit train --scene paper --random-appearance`` (share 0.5): each reset flies the
+    paper scene's boxes, subject and starts, in a random look with the appearance tracker or
+    in its own look with the colour tracker, the same for the same seed."""
+    from orbit_policy.appearance_tracker import AppearanceTracker
+    from orbit_trainer.loop import collection_env
+
+    paper = load_scene("paper")
+    cfg = TrainConfig(generator=GeneratorConfig(appearance=True, appearance_share=0.5))
+    env, _ = collection_env(cfg, paper)
+    try:
+        looks = []
+        for seed in range(6):
+            env.reset(seed=seed)
+            s = env.scene
+            assert (s.boxes, s.target, s.starts, s.orbit) == (paper.boxes, paper.target,
+                                                              paper.starts, paper.orbit)
+            assert isinstance(env.tracker, AppearanceTracker) == (s.appearance is not None)
+            looks.append(s.appearance)
+        assert None in looks and len(set(looks) - {None}) >= 2
+        env.reset(seed=3)
+        assert env.scene.appearance == looks[3]
     finally:
         env.close()
 

@@ -38,7 +38,7 @@ from orbit_sim.scene import (
 )
 from orbit_sim.visual_suite import visual_suite
 from orbit_sim.world import World
-from orbit_trainer.augment import PAD, augment, augment_images
+from orbit_trainer.augment import BLUR_KERNEL, PAD, augment, augment_images, gaussian_blur
 from orbit_trainer.config import DDPGConfig
 from orbit_trainer.ddpg import DDPGAgent
 
@@ -184,8 +184,8 @@ def _images(seed: int = 0, lead: tuple[int, ...] = (6,)) -> torch.Tensor:
     return torch.randint(0, 256, (*lead, 84, 84, 3), generator=g, dtype=torch.uint8)
 
 
-@pytest.mark.parametrize("names", [("shift",), ("color",), ("noise",),
-                                   ("shift", "color", "noise")])
+@pytest.mark.parametrize("names", [("shift",), ("blur",), ("color",), ("noise",),
+                                   ("shift", "blur", "color", "noise")])
 def test_augment_is_seeded_and_keeps_shape_and_dtype(names):
     x = _images(lead=(4, 2))
     a = augment(x, names, torch.Generator().manual_seed(1))
@@ -215,6 +215,19 @@ def test_shift_is_a_translation_with_replicated_edges():
                  if torch.equal(out, img[(torch.arange(84) + dy).clamp(0, 83)][
                      :, (torch.arange(84) + dx).clamp(0, 83)])]
         assert len(found) == 1
+
+
+def test_blur_is_opencvs_gaussian_of_each_images_sigma():
+    """``blur`` at σ 1.1 (the ``blur5`` preset's) and 0.4 is cv2.GaussianBlur's within a
+    rounding level; σ -> 0 leaves the image as it was; a constant image stays constant."""
+    x = _images(lead=(2,))
+    y = gaussian_blur(x, torch.tensor([[1.1], [0.4]]))
+    for img, out, sigma in zip(x.numpy(), y.numpy(), (1.1, 0.4), strict=True):
+        ref = cv2.GaussianBlur(img, (BLUR_KERNEL, BLUR_KERNEL), sigma)
+        assert np.abs(out.astype(int) - ref).max() <= 1
+    assert torch.equal(gaussian_blur(x, torch.zeros(2, 1)), x)
+    flat = torch.full((1, 84, 84, 3), 77, dtype=torch.uint8)
+    assert torch.equal(gaussian_blur(flat, torch.tensor([[1.5]])), flat)
 
 
 def test_a_sequences_frames_share_their_draw_and_sequences_differ():
