@@ -98,7 +98,9 @@ class OrbitEnv(gym.Env):
                  scene_sampler: Callable[[np.random.Generator], SceneConfig] | None = None,
                  shots: ShotDeclaration | None = None, camera_yaw: str = "tracker") -> None:
         """``scene_sampler``, when given, draws a new scene from the env's seeded generator on
-        every reset (randomised training); ``scene`` is then only the first one. Every drawn
+        every reset (randomised training); ``scene`` is then only the first one, and the
+        start is one of the drawn scene's ``starts``, unless the sampler says it keeps the
+        geometry (``draws_starts = False``: the start is then drawn as without one). Every drawn
         scene must keep the camera size and the velocity limits (the spaces). ``shots``: the
         types ``obs["shot_type"]`` tells apart (``PolicyConfig.shots``; None: every
         registered type, what ``orbit train`` declares by default); a shot of another type
@@ -240,13 +242,14 @@ class OrbitEnv(gym.Env):
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Start an episode: ``options`` may name ``start`` (x, y) or ``start_index`` and
         ``shot`` (a :class:`ShotCommand`, else the scene's); with a ``scene_sampler`` a new
-        scene (and its shot) is drawn first and the start is one of its ``starts``."""
+        scene (and its shot) is drawn first and the start is one of its ``starts`` (unless the
+        sampler keeps the geometry, ``draws_starts = False``)."""
         super().reset(seed=seed)
         options = options or {}
         self.scene = self.base_scene
         if self.scene_sampler is not None:
             self._use_scene(self.scene_sampler(self.np_random))
-            if "start" not in options:
+            if "start" not in options and getattr(self.scene_sampler, "draws_starts", True):
                 options = {"start_index": int(self.np_random.integers(len(self.scene.starts))),
                            **options}
         s = self.scene

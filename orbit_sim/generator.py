@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -157,6 +158,8 @@ class GeneratorConfig:
                 raise ValueError(f"{name} must lie in [0, 1]")
         if self.near_orbit_share + self.approach_share + self.orbit_block_share > 1.0:
             raise ValueError("near_orbit_share + approach_share + orbit_block_share must be <= 1")
+        if self.appearance_share != 1.0 and not self.appearance:
+            raise ValueError("appearance_share needs appearance: true (no look is drawn)")
 
 
 @lru_cache(maxsize=8)
@@ -431,6 +434,9 @@ def with_look(scene: SceneConfig, seed: int, share: float = 1.0) -> SceneConfig:
 class SceneSampler:
     """``OrbitEnv(scene_sampler=...)``: a new generated scene per reset, seeded by the env."""
 
+    draws_starts = True
+    """Each scene has its own starts: the env starts from one of them."""
+
     def __init__(self, cfg: GeneratorConfig | None = None) -> None:
         self.cfg = cfg or GeneratorConfig()
 
@@ -442,11 +448,19 @@ class SceneSampler:
 class LookSampler:
     """``OrbitEnv(scene_sampler=...)``: one fixed scene, in a random look (:func:`with_look`)
     for ``share`` of the resets, seeded by the env: appearance randomisation without
-    generated geometry (``orbit train --scene S --random-appearance``)."""
+    generated geometry (``orbit train --scene S --random-appearance``). ``shots``, when given,
+    draws the scene's shot first (``ShotMix(scene)``: a type with its example command)."""
 
-    def __init__(self, scene: SceneConfig, share: float = 1.0) -> None:
-        self.scene, self.share = scene, share
+    draws_starts = False
+    """The geometry is the scene's: the env draws the start as without a sampler (on the
+    start circle, ``OrbitEnv.random_start``)."""
+
+    def __init__(self, scene: SceneConfig, share: float = 1.0,
+                 shots: Callable[[np.random.Generator], SceneConfig] | None = None) -> None:
+        self.scene, self.share, self.shots = scene, share, shots
 
     def __call__(self, rng: np.random.Generator) -> SceneConfig:
-        """``scene`` in the look of a seed taken from ``rng`` (the env's ``np_random``)."""
-        return with_look(self.scene, int(rng.integers(2**31)), self.share)
+        """The scene (its shot drawn by ``shots``) in the look of a seed taken from ``rng``
+        (the env's ``np_random``)."""
+        scene = self.scene if self.shots is None else self.shots(rng)
+        return with_look(scene, int(rng.integers(2**31)), self.share)

@@ -248,9 +248,9 @@ def collection_env(cfg: TrainConfig, scene: SceneConfig, shots: ShotDeclaration 
             sampler = ShotMix(scene, sampler, () if cfg.shot == "mix" else (cfg.shot,))
         return (OrbitEnv(scene, scene_sampler=sampler, shots=shots),
                 MPCTeacher.for_scene(scene, n_spheres=gen.max_boxes + 1, **margin))
-    looks = LookSampler(scene, cfg.generator.appearance_share) if cfg.generator.appearance \
-        else None
-    sampler = ShotMix(scene, looks) if cfg.shot == "mix" else looks
+    sampler = ShotMix(scene) if cfg.shot == "mix" else None
+    if cfg.generator.appearance:
+        sampler = LookSampler(scene, cfg.generator.appearance_share, shots=sampler)
     return (OrbitEnv(scene, scene_sampler=sampler, shots=shots),
             MPCTeacher.for_scene(scene, **margin))
 

@@ -273,8 +273,9 @@ def test_random_appearance_flies_each_look_with_the_appearance_tracker():
 
 def test_a_fixed_scene_in_random_looks_keeps_its_geometry():
     """``orbit train --scene paper --random-appearance`` (share 0.5): each reset flies the
-    paper scene's boxes, subject and starts, in a random look with the appearance tracker or
-    in its own look with the colour tracker, the same for the same seed."""
+    paper scene's boxes and subject from a start drawn on its start circle, as without looks,
+    in a random look with the appearance tracker or in its own look with the colour tracker,
+    the same for the same seed."""
     from orbit_policy.appearance_tracker import AppearanceTracker
     from orbit_trainer.loop import collection_env
 
@@ -282,17 +283,45 @@ def test_a_fixed_scene_in_random_looks_keeps_its_geometry():
     cfg = TrainConfig(generator=GeneratorConfig(appearance=True, appearance_share=0.5))
     env, _ = collection_env(cfg, paper)
     try:
-        looks = []
+        looks, starts = [], set()
         for seed in range(6):
             env.reset(seed=seed)
             s = env.scene
-            assert (s.boxes, s.target, s.starts, s.orbit) == (paper.boxes, paper.target,
-                                                              paper.starts, paper.orbit)
+            assert (s.boxes, s.target, s.orbit) == (paper.boxes, paper.target, paper.orbit)
             assert isinstance(env.tracker, AppearanceTracker) == (s.appearance is not None)
+            distance = np.linalg.norm(env.q[:2] - np.array(paper.orbit_center))
+            assert distance == pytest.approx(paper.start_radius)
             looks.append(s.appearance)
+            starts.add(tuple(np.round(env.q[:2], 6)))
         assert None in looks and len(set(looks) - {None}) >= 2
+        assert len(starts) == 6 and not starts & {tuple(x) for x in paper.starts}
         env.reset(seed=3)
         assert env.scene.appearance == looks[3]
+    finally:
+        env.close()
+
+
+def test_the_shot_mix_in_random_looks_flies_the_example_commands():
+    """``--shot mix --random-appearance`` in a fixed scene: each type with its example
+    command, as without looks, from a start on the start circle."""
+    from orbit_sim.shots.base import SHOTS
+    from orbit_trainer.loop import collection_env
+
+    paper = load_scene("paper")
+    cfg = TrainConfig(shot="mix", generator=GeneratorConfig(appearance=True))
+    env, _ = collection_env(cfg, paper)
+    try:
+        types = set()
+        for seed in range(8):
+            env.reset(seed=seed)
+            shot = SHOTS[env.scene.orbit.shot]
+            cmd = shot.example(paper)
+            assert env.scene.orbit == paper.with_shot(cmd.radius, cmd.altitude, cmd.speed,
+                                                      shot=cmd.shot, params=cmd.params).orbit
+            assert env.scene.appearance is not None
+            types.add(shot.name)
+            assert tuple(env.q[:2]) not in {tuple(x) for x in paper.starts}
+        assert len(types) >= 2
     finally:
         env.close()
 

@@ -161,6 +161,12 @@ class ShotMix:
     edge_margin: float = 0.5
     """With ``sampler``: least distance (m) of the drawn shot's reference from the walls."""
 
+    @property
+    def draws_starts(self) -> bool:
+        """Whether the scenes have starts of their own (with ``sampler``, as it says); in the
+        fixed ``scene`` the env draws the start as without a sampler."""
+        return self.sampler is not None and getattr(self.sampler, "draws_starts", True)
+
     def __call__(self, rng: np.random.Generator) -> SceneConfig:
         """The scene with the drawn type's command."""
         names = self.shots or tuple(sorted(SHOTS))
