@@ -1,17 +1,21 @@
 # The README's two commands: `make demo` (the main job) and `make test` (the whole suite).
 # Both create .venv when it is missing and install the project with its pinned dependencies.
 VENV ?= .venv
+PYTHON ?= python3.11
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
-# pip takes torch==2.13.0 as a local CPU build on this kind of machine.
 PIP_FLAGS ?= -q
+# torch==2.13.0 from PyPI is the CUDA build (several GB) unless pip finds a CPU build (as on
+# the CI machine); `make TORCH_INDEX=https://download.pytorch.org/whl/cpu demo` takes the CPU one.
+TORCH_INDEX ?=
 
 TF2 := $(VENV)/.tf2_msgs-stamp
 
 .PHONY: demo test lint install clean tf2_msgs
 
 $(STAMP): pyproject.toml
-	test -x $(PY) || python3 -m venv $(VENV)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(if $(TORCH_INDEX),$(PY) -m pip install $(PIP_FLAGS) --index-url $(TORCH_INDEX) torch==2.13.0)
 	$(PY) -m pip install $(PIP_FLAGS) -e '.[workstation,dev,scale]'
 	touch $(STAMP)
 
@@ -33,5 +37,5 @@ lint: $(STAMP)
 test: lint $(TF2)
 	$(VENV)/bin/pytest -q
 
-clean:
-	rm -rf out runs .pytest_cache
+clean:  # keeps runs/ (training runs, resumable)
+	rm -rf out .pytest_cache

@@ -9,8 +9,8 @@
 # policy      (onboard image) runs the policy node on the ONNX artifact (-> /policy/cmd_vel);
 # shield      (onboard image, orbit-shield) limits it by the LiDAR and alone flies /cmd_vel.
 #
-# Both use one ROS domain (ROS_DOMAIN_ID, default 0) with LOCALHOST discovery over the host's
-# network and IPC namespaces, so Fast DDS may use shared memory between the two containers.
+# All use one ROS domain (ROS_DOMAIN_ID, default 0) with LOCALHOST discovery over the host's
+# network and IPC namespaces, so Fast DDS may use shared memory between the containers.
 # See docs/deploy.md for two machines (SUBNET discovery) and images larger than 84x84.
 name: orbit
 

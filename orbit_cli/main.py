@@ -470,7 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly under a named appearance condition (with --suite: every scene)")
     e.set_defaults(func=cmd_eval)
 
-    d = sub.add_parser("demo", help="the main job: fly the orbit from both paper starts")
+    d = sub.add_parser("demo", help="the main job: the committed policy flies the Orbit "
+                                    "through the node graph from [0, 0], the MPC beside it")
     d.add_argument("--scene", default="paper")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--checkpoint", default="",
@@ -638,9 +639,10 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{GeneralConfig.ou_sigma:g})")
     x.add_argument("--install-default", action=argparse.BooleanOptionalAction,
                    default=ExperimentConfig.install_default,
-                   help="paper: copy the best distilled seed's checkpoint to the default "
-                        "policy; general: the best seed to general.safetensors, only if it "
-                        "meets every target")
+                   help="paper: copy the best distilled (and shot-lag) seed's checkpoint "
+                        "over the committed default (and shot_lag) policy; general: the best "
+                        "seed to general.safetensors, only if it meets every target (default: "
+                        "off)")
     x.add_argument("--report-only", action="store_true",
                    help="rebuild the report from the run directories, train nothing")
     x.set_defaults(func=cmd_experiment)

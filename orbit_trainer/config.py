@@ -121,7 +121,7 @@ class DDPGConfig:
 
     augment: tuple[str, ...] = ()
     """Augmentations of the minibatch images the actor and critic read (orbit_trainer.augment:
-    shift, color, noise); () = none. The rewards in the buffer are never touched."""
+    shift, blur, color, noise); () = none. The rewards in the buffer are never touched."""
 
     def __post_init__(self) -> None:
         def positive(name: str, v: float) -> None:
@@ -424,9 +424,11 @@ class ExperimentConfig:
     """Where the report goes (committed)."""
     jobs: int = 2
     """Training processes at a time (one torch thread each)."""
-    install_default: bool = True
+    install_default: bool = False
     """Copy the best distilled seed's last checkpoint to the package's default policy
-    (``orbit_policy/checkpoints/default.safetensors``)."""
+    (``orbit_policy/checkpoints/default.safetensors``, and the best shot-lag seed's to
+    ``shot_lag.safetensors``): off by default, so that reproducing the experiment leaves the
+    committed policies (and what ``make demo`` flies) as they are."""
     eval_every: int = 10
     """Evaluation period of every run (episodes)."""
     distill_lambda: float = DDPGConfig.distill_lambda

@@ -21,6 +21,7 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,10 +32,12 @@ from orbit_policy.checkpoint import read_policy_file
 from orbit_policy.config import PolicyConfig
 from orbit_policy.controller import DEFAULT_CHECKPOINT, PolicyController
 from orbit_sim.env import OrbitEnv
+from orbit_sim.generator import GeneratorConfig
 from orbit_sim.plot import plot_trajectories
 from orbit_sim.rollout import EpisodeResult, run_episode
 from orbit_sim.scene import load_scene
 from orbit_trainer.config import ExperimentConfig, RunSpec
+from orbit_trainer.loop import config_changes
 
 if TYPE_CHECKING:
     from orbit_trainer.general import GeneralConfig
@@ -310,6 +313,14 @@ def report(cfg: ExperimentConfig, walls: dict[str, float] | None = None) -> dict
     return result
 
 
+def generator_changes(train: dict[str, Any]) -> list[str]:
+    """``field old -> new`` for each ``GeneratorConfig`` field a run's recorded ``train``
+    section changed from the default."""
+    default = json.loads(json.dumps(asdict(GeneratorConfig())))
+    mine = {"generator": train.get("generator", default)}
+    return [c.removeprefix("generator.") for c in config_changes({"generator": default}, mine)]
+
+
 def run_settings(path: Path) -> str:
     """The options that tell the experiment's variants apart, as a run recorded them."""
     if not path.exists():
@@ -318,12 +329,17 @@ def run_settings(path: Path) -> str:
     ddpg, policy, train = c["ddpg"], PolicyConfig.from_dict(c["policy"]), c["train"]
     inputs = "".join(f", {k.replace('_', ' ')} input" for k in policy.vector_inputs)
     smooth = train["sigma_smooth"] if train["sigma_smooth"] is not None else "of the scene"
+    extras = [*(["augment " + ",".join(ddpg["augment"])] if ddpg.get("augment") else []),
+              *([f"teacher margin {train['teacher_margin']:g} m"]
+                if train.get("teacher_margin") else []),
+              *(["generated scenes"] if train.get("scenes") == "random" else []),
+              *generator_changes(train)]
     return (f"λ {ddpg['distill_lambda']:g}, starts {ddpg['learning_starts']}, "
             f"normalise_q {ddpg.get('normalise_q', False)}, OU σ {ddpg['ou_sigma']:g}, "
             f"batch {ddpg['batch_size']}, "
             f"train_every {ddpg.get('train_every', 1)}, "
             f"updates/step {ddpg.get('updates_per_step', 1)}, {policy.recurrent}, "
-            f"σ_smooth {smooth}{inputs}")
+            f"σ_smooth {smooth}{inputs}" + "".join(f", {e}" for e in extras))
 
 
 RUN_LOGS = ("config.json", "episodes.csv", "eval.csv")

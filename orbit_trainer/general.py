@@ -208,9 +208,10 @@ class GeneralConfig:
     """Where the report goes (committed)."""
     jobs: int = 2
     """Training processes at a time (one torch thread each)."""
-    install: bool = True
-    """Copy the best seed to ``orbit_policy/checkpoints/general.safetensors`` if it meets every
-    target of the issue (never to default.safetensors)."""
+    install: bool = False
+    """(``--install-default``) Copy the best seed to
+    ``orbit_policy/checkpoints/general.safetensors`` if it meets every target of the issue
+    (never to default.safetensors)."""
 
     def __post_init__(self) -> None:
         integer("episodes", self.episodes, 1)
@@ -505,7 +506,8 @@ def render_readme(cfg: GeneralConfig, res: dict[str, Any]) -> str:
     if not rows:
         lines += ["No run has a checkpoint yet.", ""]
     if partial:
-        lines += [f"**Runs still training** ({', '.join(partial)}): their rows are their latest "
+        lines += [f"**Incomplete runs** ({', '.join(partial)}; rerun the command to resume "
+                  "them): their rows are their latest "
                   "checkpoint, an interim figure, not a result; they enter neither the "
                   "mean ± std nor the installation.", ""]
     lines += ["## Per seed", "",

@@ -215,22 +215,24 @@ def load_buffer(path: Path, policy: PolicyConfig) -> ReplayBuffer:
 
 
 def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_steps: int,
-                 device: str | torch.device = "cpu") -> dict[str, float] | None:
+                 device: str | torch.device = "cpu") -> list[dict[str, float]]:
     """The updates after the ``env_steps``-th collected step: ``updates_per_step`` minibatch
     updates every ``train_every`` steps once the buffer holds ``max(learning_starts,
-    batch_size)`` transitions, on minibatches moved to ``device``; the last losses (None if
-    no update ran or every one was skipped)."""
+    batch_size)`` transitions, on minibatches moved to ``device``; the losses of each update
+    that ran (none when no round is due; a skipped, non-finite update has none)."""
     if len(buffer) < max(ddpg.learning_starts, ddpg.batch_size) or env_steps % ddpg.train_every:
-        return None
-    out: dict[str, float] = {}
+        return []
+    out = []
     for _ in range(ddpg.updates_per_step):
         if agent.recurrent:
             batch = buffer.sample_sequences(ddpg.batch_size, ddpg.seq_len, ddpg.burn_in,
                                             device, from_start=ddpg.from_start)
         else:
             batch = buffer.sample(ddpg.batch_size, device)
-        out = agent.update(batch) or out  # {}: skipped, non-finite
-    return out or None
+        losses = agent.update(batch)  # {}: skipped, non-finite
+        if losses:
+            out.append(losses)
+    return out
 
 
 def collection_env(cfg: TrainConfig, scene: SceneConfig, shots: ShotDeclaration | None = None,
@@ -312,9 +314,9 @@ class LossLog:
     def __init__(self) -> None:
         self.values: dict[str, list[float]] = {k: [] for k in LOSS_KEYS}
 
-    def add(self, losses: dict[str, float] | None) -> None:
-        """Record one round's losses (None: no update ran)."""
-        if losses:
+    def add(self, updates: list[dict[str, float]]) -> None:
+        """Record the losses of each update of a round (:func:`update_agent`)."""
+        for losses in updates:
             for k in LOSS_KEYS:
                 self.values[k].append(losses[k])
 

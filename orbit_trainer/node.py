@@ -360,9 +360,9 @@ class TrainerNode(OrbitNode):
             self.env_steps += 1
             link.episode_return += t.reward
             self.unsaved = True
-            losses = update_agent(self.agent, self.buffer, self.ddpg, self.env_steps)
-            if losses is not None:
-                self.losses = losses
+            updates = update_agent(self.agent, self.buffer, self.ddpg, self.env_steps)
+            if updates:
+                self.losses = updates[-1]
                 self.get_logger().info(f"{self.progress()}; {self.loss_text()}",
                                        throttle_duration_sec=self.log_period)
             if t.terminated or t.truncated:

@@ -27,17 +27,15 @@ from typing import Any
 
 from orbit_cli.suite import run_suite, write_suite
 from orbit_policy.controller import PolicyController
-from orbit_sim.generator import GeneratorConfig
 from orbit_sim.shot_suite import SHOT_SUITES
 from orbit_trainer.config import SCENE_MODES, RunSpec, integer
-from orbit_trainer.experiment import checkpointed, run_trainings
+from orbit_trainer.experiment import checkpointed, generator_changes, run_trainings
 from orbit_trainer.general import (
     GeneralConfig,
     SuiteCurveConfig,
     mpc_reference,
     pending,
 )
-from orbit_trainer.loop import config_changes
 
 MIX = "mix"
 """The variant of one policy for every shot."""
@@ -150,14 +148,12 @@ def evaluate(cfg: ShotsConfig, spec: RunSpec, out: Path) -> dict[str, Any]:
 
 
 def trained_on(run: Path) -> str:
-    """What a run trained on, from its config.json: its fixed scene, or the generated
-    distribution with the generator fields it changed."""
+    """What a run trained on, from its config.json: its fixed scene (with the look fields it
+    changed), or the generated distribution with the generator fields it changed."""
     train = json.loads((run / "config.json").read_text())["train"]
+    changed = generator_changes(train)
     if train["scenes"] != "random":
-        return f"scene {train['scene']}"
-    default = json.loads(json.dumps(asdict(GeneratorConfig())))
-    changed = [c.removeprefix("generator.") for c in
-               config_changes({"generator": default}, {"generator": train["generator"]})]
+        return f"scene {train['scene']}" + (f" ({'; '.join(changed)})" if changed else "")
     return "generated scenes (" + ("; ".join(changed) or "default generator") + ")"
 
 

@@ -7,6 +7,7 @@ import contextlib
 import importlib.util
 import io
 import re
+import tomllib
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -82,3 +83,17 @@ def test_every_train_config_in_the_docs_and_results_loads(tmp_path: Path) -> Non
     files = [*tmp_path.glob("*.yaml"), *(REPO / "results").rglob("*.yaml")]
     for path in files:  # ConfigError or ValueError on a bad section, key or value
         build_configs(load_config_file(path), {})
+
+
+def test_every_data_file_of_a_package_is_in_its_package_data():
+    """A non-editable install (a wheel, the docker images) ships only what
+    ``[tool.setuptools.package-data]`` names: every scene, suite, calibration, profile and
+    checkpoint under a package must match one of its globs."""
+    tables = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    missing = []
+    for package, globs in tables["package-data"].items():
+        shipped = {p for g in globs for p in (REPO / package).glob(g)}
+        data = {p for p in (REPO / package).rglob("*") if p.is_file()
+                and p.suffix in {".toml", ".json", ".yaml", ".xml", ".safetensors"}}
+        missing += sorted(str(p.relative_to(REPO)) for p in data - shipped)
+    assert not missing, f"not in package-data: {missing}"

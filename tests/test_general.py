@@ -131,7 +131,8 @@ def test_a_tiny_experiment_writes_its_report_reuses_the_mpc_cache_and_resumes_as
     monkeypatch.setattr(general, "GENERAL_CHECKPOINT", tmp_path / "general.safetensors")
     runs, out = tmp_path / "runs", tmp_path / "out"
     cfg = GeneralConfig(seeds=(0, 1), episodes=2, scene=str(short_scene), suite=str(suite),
-                        suite_every=1, suite_max_steps=5, runs=str(runs), out=str(out))
+                        suite_every=1, suite_max_steps=5, runs=str(runs), out=str(out),
+                        install=True)
     result = run(cfg)
     assert calls["open14"] == 1 and calls["radius4"] == 1  # the report flew only the policies
     for name in ("README.md", "results.json", "runs.csv", "suite_curve.png",
@@ -171,7 +172,7 @@ def test_a_tiny_experiment_writes_its_report_reuses_the_mpc_cache_and_resumes_as
     assert [s.seed for s in pending(longer)] == [0, 1]
     partial = general.report(longer)
     assert partial["installed"] is None and not partial["runs"][0]["complete"]
-    assert "**Runs still training** (seed0, seed1)" in (out / "README.md").read_text()
+    assert "**Incomplete runs** (seed0, seed1;" in (out / "README.md").read_text()
     # A kill after an episode's log row but before its checkpoint: the run is judged by the
     # checkpoint (2 episodes), so it is resumed, not counted complete.
     log = runs / "seed0" / "episodes.csv"

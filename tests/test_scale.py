@@ -59,8 +59,8 @@ def test_the_learner_updates_on_its_device_path(short_scene, tmp_path):
     trainer.run_episode()  # 12 steps: updates from the 16th are not reached yet
     trainer.run_episode()
     before = [p.clone() for p in trainer.agent.critic.parameters()]
-    losses = update_agent(trainer.agent, trainer.buffer, trainer.ddpg, 1, trainer.agent.device)
-    assert losses is not None and np.isfinite(losses["critic_loss"])
+    updates = update_agent(trainer.agent, trainer.buffer, trainer.ddpg, 1, trainer.agent.device)
+    assert updates and all(np.isfinite(u["critic_loss"]) for u in updates)
     after = list(trainer.agent.critic.parameters())
     assert all(p.device == trainer.agent.device for p in after)
     assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))

@@ -220,6 +220,27 @@ def test_the_report_says_what_each_run_trained_on(tmp_path):
         "generated scenes (default generator)")
     assert trained_on(run(TrainConfig(scenes="random", shot="mix", generator=MOVING))) == (
         "generated scenes (moving_share 0.0 -> 0.6)")
+    looks = TrainConfig(scene="walk.toml", shot="mix", generator=GeneratorConfig(appearance=True))
+    assert trained_on(run(looks)) == "scene walk.toml (appearance false -> true)"
+
+
+def test_the_report_names_every_setting_a_run_changed(tmp_path):
+    """run_settings (the general and paper reports' settings column) names augmentation,
+    the teacher's margin and the generated distribution, which tell runs apart too."""
+    from orbit_policy.config import PolicyConfig
+    from orbit_trainer.config import DDPGConfig
+    from orbit_trainer.experiment import run_settings
+    from orbit_trainer.loop import run_config
+
+    path = tmp_path / "config.json"
+    train = TrainConfig(scenes="random", teacher_margin=0.5, generator=MOVING)
+    path.write_text(json.dumps(run_config(train, DDPGConfig(augment=("shift", "blur")),
+                                          PolicyConfig())))
+    text = run_settings(path)
+    assert text.endswith(", augment shift,blur, teacher margin 0.5 m, generated scenes, "
+                         "moving_share 0.0 -> 0.6"), text
+    path.write_text(json.dumps(run_config(TrainConfig(), DDPGConfig(), PolicyConfig())))
+    assert text.startswith(run_settings(path))
 
 
 def test_a_single_shot_type_on_generated_scenes_evaluates_its_example_command() -> None:

@@ -552,8 +552,10 @@ def test_update_rounds_follow_learning_starts_and_train_every() -> None:
     ran = []
     for step in range(1, 13):
         buf.add(np.zeros(3), np.zeros(3), 0.0, {"image": img()}, False, False)
-        if update_agent(agent, buf, cfg, step) is not None:
+        updates = update_agent(agent, buf, cfg, step)
+        if updates:
             ran.append(step)
+            assert len(updates) == 2  # updates_per_step, each update's losses
     assert ran == [6, 9, 12]  # from learning_starts on, every third step
     assert agent.num_updates == 2 * len(ran)
 
