@@ -270,14 +270,19 @@ def cmd_experiment_general(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment_shots(args: argparse.Namespace) -> int:
+    from orbit_trainer.config import ConfigError
     from orbit_trainer.general import GeneralConfig
     from orbit_trainer.shots import ShotsConfig, run
 
-    cfg = ShotsConfig(seeds=tuple(args.seeds), episodes=args.episodes, per_shot=args.per_shot,
-                      scenes=args.scenes, train_config=args.train_config,
-                      runs=args.runs or ShotsConfig.runs, out=args.out or ShotsConfig.out,
-                      jobs=args.jobs,
-                      settings=GeneralConfig(**ddpg_options(args, GeneralConfig)))
+    try:
+        cfg = ShotsConfig(seeds=tuple(args.seeds), episodes=args.episodes,
+                          per_shot=args.per_shot, shots=tuple(args.shots or ()),
+                          scenes=args.scenes, train_config=args.train_config,
+                          runs=args.runs or ShotsConfig.runs, out=args.out or ShotsConfig.out,
+                          jobs=args.jobs,
+                          settings=GeneralConfig(**ddpg_options(args, GeneralConfig)))
+    except ValueError as exc:
+        raise ConfigError(f"orbit experiment shots: {exc}") from None
     result = run(cfg, train=not args.report_only)
     print(json.dumps({"runs": {r["run"]: r["targets"] for r in result["runs"]},
                       "out": cfg.out}))
@@ -618,6 +623,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(e.g. results/general/blocking.yaml, another scene distribution)")
     x.add_argument("--per-shot", action="store_true",
                    help="shots: one policy per shot and seed instead of one for all shots")
+    x.add_argument("--shots", nargs="+", metavar="SHOT",
+                   help="shots, with --per-shot: only these shots' runs (default: every shot)")
     x.add_argument("--scenes", choices=["fixed", "random"], default=ShotsConfig.scenes,
                    help="shots: random trains on the generated distribution (docs/shots.md; "
                         "give it its own --runs and --out)")

@@ -55,6 +55,8 @@ class ShotsConfig:
     """Episode budget per run."""
     per_shot: bool = False
     """One run per shot and seed instead of one shared policy per seed."""
+    shots: tuple[str, ...] = ()
+    """With ``per_shot``: the shots to train (empty: every shot suite's)."""
     scene: str = "orbit_sim/scenes/shots/orbit/walking.toml"
     """Training scene of the shared policy (its shot drawn from the mix each episode); a
     per-shot run trains in the scene of the same name in its shot's suite. With ``scenes =
@@ -89,6 +91,11 @@ class ShotsConfig:
         integer("jobs", self.jobs, 1)
         if self.scenes not in SCENE_MODES:
             raise ValueError(f"scenes must be one of {SCENE_MODES}, got {self.scenes!r}")
+        object.__setattr__(self, "shots", tuple(self.shots))  # a list from JSON
+        unknown = set(self.shots) - set(SHOT_SUITES)
+        if unknown or (self.shots and not self.per_shot):
+            raise ValueError(f"shots: a subset of {SHOT_SUITES} with per_shot, got "
+                             f"{self.shots!r} (per_shot {self.per_shot})")
 
     def curve(self, shot: str) -> SuiteCurveConfig:
         """How a shot's suite is flown, against the experiment's cached MPC episodes."""
@@ -98,7 +105,9 @@ class ShotsConfig:
 
     def variants(self) -> dict[str, tuple[str, ...]]:
         """Variant -> the shot suites its runs are judged on."""
-        return {s: (s,) for s in SHOT_SUITES} if self.per_shot else {MIX: SHOT_SUITES}
+        if self.per_shot:
+            return {s: (s,) for s in SHOT_SUITES if not self.shots or s in self.shots}
+        return {MIX: SHOT_SUITES}
 
     def args(self, variant: str) -> tuple[str, ...]:
         """The ``orbit train`` arguments of a variant's runs (beyond scene, episodes, seed

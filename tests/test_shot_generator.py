@@ -198,6 +198,12 @@ def test_the_shots_experiment_option_builds_the_random_train_command():
                for s in per_shot.specs())
     with pytest.raises(ValueError, match="scenes"):
         ShotsConfig(scenes="generated")
+    flyby = ShotsConfig(seeds=(0, 1), per_shot=True, shots=["flyby"], scenes="random")
+    assert [(s.name, s.seed) for s in flyby.specs()] == [("flyby", 0), ("flyby", 1)]
+    assert flyby.variants() == {"flyby": ("flyby",)}
+    for bad in ({"shots": ("flyby",)}, {"shots": ("dolly",), "per_shot": True}):
+        with pytest.raises(ValueError, match="shots"):
+            ShotsConfig(**bad)
 
 
 def test_the_committed_moving_config_trains_the_mix_on_moving_subjects():
