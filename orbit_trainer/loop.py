@@ -222,7 +222,7 @@ def update_agent(agent: DDPGAgent, buffer: ReplayBuffer, ddpg: DDPGConfig, env_s
     that ran (none when no round is due; a skipped, non-finite update has none)."""
     if len(buffer) < max(ddpg.learning_starts, ddpg.batch_size) or env_steps % ddpg.train_every:
         return []
-    out = []
+    out: list[dict[str, float]] = []
     for _ in range(ddpg.updates_per_step):
         if agent.recurrent:
             batch = buffer.sample_sequences(ddpg.batch_size, ddpg.seq_len, ddpg.burn_in,
